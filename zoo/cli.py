@@ -1,6 +1,6 @@
 """``python -m sb3_rmarl.zoo <command>`` (also the ``sb3-rmarl-zoo`` console script).
 
-Commands: ``train``, ``enjoy``, ``evaluate``, ``plot``. A bad input (unknown algo, env, key,
+Commands: ``train``, ``enjoy``, ``evaluate``, ``plot``, ``reproduce``. A bad input (unknown algo, env, key,
 experiment) ends with a one-line error and exit status 2.
 """
 
@@ -11,13 +11,14 @@ import sys
 
 import torch
 
-from sb3_rmarl.zoo import enjoy, evaluate, plot, train
+from sb3_rmarl.zoo import enjoy, evaluate, plot, reproduce, train
 
 COMMANDS = {
     "train": (train.add_arguments, train.train, "train an algorithm into logs/<algo>/<env>_<N>/"),
     "enjoy": (enjoy.add_arguments, enjoy.enjoy, "play a trained model (optionally attacked), record a GIF"),
     "evaluate": (evaluate.add_arguments, evaluate.evaluate, "robustness matrix of trained models"),
     "plot": (plot.add_arguments, plot.plot, "learning curves or robustness bars as PNG"),
+    "reproduce": (reproduce.add_arguments, reproduce.reproduce, "the paper's Tables II-IV and Figure 2, resumable"),
 }
 
 

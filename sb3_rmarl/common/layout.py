@@ -74,6 +74,11 @@ class AgentLayout:
         """``[n_agents, max_act_dim]`` float32 array: 1 on real action entries, 0 on padding."""
         return self._mask(self.act_dims)
 
+    def observes_like(self, other: AgentLayout) -> bool:
+        """Same agents with the same observation sizes: observation perturbations fit both teams,
+        whatever their action modes (a chi* of continuous-action RMARL perturbs discrete-action MAPPO)."""
+        return self.names == other.names and self.obs_dims == other.obs_dims
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-clean description (checkpoints store it and compare it at load time)."""
         return {

@@ -76,3 +76,73 @@ def to_paper_scale(env_id: str, mpe2_team_reward: float | np.ndarray) -> float |
         raise ValueError(f"No paper-scale conversion for {env_id!r}; known: {sorted(_LINEAR_MAPS)}")
     scale, offset = _LINEAR_MAPS[env_id]
     return scale * mpe2_team_reward + offset
+
+
+# Table II: mean team reward of the last 1000 TRAINING episodes, paper scale.
+PAPER_TRAIN_REWARDS = {
+    "simple_spread_v3": {
+        "RMARL": -401.7,
+        "MADDPG w/ N": -506.48,
+        "M3DDPG w/ N": -506.54,
+        "MAPPO w/ N": -569.07,
+        "MADDPG w/ chi*": -548.80,
+        "M3DDPG w/ chi*": -547.99,
+        "MAPPO w/ chi*": -585.83,
+    },
+    "simple_speaker_listener_v4": {
+        "RMARL": -47.02,
+        "MADDPG w/ N": -63.76,
+        "M3DDPG w/ N": -61.71,
+        "MAPPO w/ N": -94.28,
+        "MADDPG w/ chi*": -77.01,
+        "M3DDPG w/ chi*": -75.87,
+        "MAPPO w/ chi*": -113.19,
+    },
+    "simple_push_v3": {
+        "RMARL": -8.93,
+        "MADDPG w/ N": -13.76,
+        "M3DDPG w/ N": -13.45,
+        "MADDPG w/ chi*": -16.30,
+        "M3DDPG w/ chi*": -16.26,
+    },
+}
+
+# Standard deviations over the 2000 test episodes x 10 runs of Tables III and IV, paper scale.
+PAPER_TEST_STDS = {
+    "simple_spread_v3": {
+        "MADDPG": 60.72,
+        "M3DDPG": 59.83,
+        "MAPPO": 54.06,
+        "MADDPG w/ N": 72.28,
+        "M3DDPG w/ N": 70.27,
+        "MAPPO w/ N": 78.45,
+        "RMARL w/ N": 65.15,
+        "MADDPG w/ chi*": 72.28,
+        "M3DDPG w/ chi*": 74.58,
+        "MAPPO w/ chi*": 79.34,
+        "RMARL w/ chi*": 63.52,
+    },
+    "simple_speaker_listener_v4": {
+        "MADDPG": 23.5,
+        "M3DDPG": 20.53,
+        "MAPPO": 18.94,
+        "MADDPG w/ N": 26.78,
+        "M3DDPG w/ N": 26.64,
+        "MAPPO w/ N": 30.86,
+        "RMARL w/ N": 25.09,
+        "MADDPG w/ chi*": 42.50,
+        "M3DDPG w/ chi*": 41.54,
+        "MAPPO w/ chi*": 47.07,
+        "RMARL w/ chi*": 27.64,
+    },
+    "simple_push_v3": {
+        "MADDPG": 5.07,
+        "M3DDPG": 5.04,
+        "MADDPG w/ N": 6.82,
+        "M3DDPG w/ N": 6.71,
+        "RMARL w/ N": 5.92,
+        "MADDPG w/ chi*": 5.44,
+        "M3DDPG w/ chi*": 5.30,
+        "RMARL w/ chi*": 5.10,
+    },
+}

@@ -47,9 +47,12 @@ def make_perturbation(config: dict[str, Any] | Perturbation, layout: AgentLayout
             if settings:
                 raise ValueError(f"learned_adversary from a file takes only 'path', got also {sorted(settings)}")
             adversary = LearnedAdversary.load(path)
-            if adversary.layout != layout:
+            if not adversary.layout.observes_like(layout):
                 raise ValueError(f"adversary {path!r} was trained for another team: {adversary.layout.to_dict()}")
-            return adversary
+            # it perturbs observations only: adopt this team's action mode
+            return LearnedAdversary(
+                layout, adversary.network, adversary.radius, adversary.net_arch, adversary.activation_fn, adversary.agents
+            )
         valid = {"net_arch", "activation_fn", "radius", "agents"}
         unknown = sorted(set(settings) - valid)
         if unknown:

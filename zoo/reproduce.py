@@ -1,0 +1,569 @@
+"""``python -m sb3_rmarl.zoo reproduce``: the paper's whole protocol as one resumable grid of jobs.
+
+For every scenario and seed: RMARL first (its saved adversary is chi*), then MADDPG, M3DDPG and
+MAPPO each clean, trained under the paper's truncated-normal noise ("w/ N") and trained from scratch
+under the frozen chi* of the same seed's RMARL run ("w/ chi*"); then tests of every trained model
+(2000 episodes by default): clean models clean, "w/ N" models and RMARL under the noise (Table III),
+"w/ chi*" models and RMARL under chi* (Table IV). MAPPO is skipped on competitive scenarios, as in
+the paper. Tables II-IV (paper numbers beside ours), Figure 2 and a JSON of every number are written
+from whatever has finished.
+
+Every job writes its result file atomically when it finishes; a job whose result exists is never
+redone, so rerunning the same command after an interruption picks up where the grid stopped. A
+training interrupted by SIGINT / SIGTERM saves its run state and continues from it on the rerun.
+
+Backends: ``local`` (a process pool of ``-j`` workers) or ``ray`` (the same jobs as Ray tasks on
+``--ray-address`` or on a local Ray instance; ``pip install sb3-rmarl[ray]``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from sb3_rmarl.common.save_util import atomic_write
+from sb3_rmarl.wrappers import COMPETITIVE_SCENARIOS
+from sb3_rmarl.zoo.config import HYPERPARAMS_DIR, algorithm_class, check_env_id
+
+PAPER_ALGOS = ("rmarl", "maddpg", "m3ddpg", "mappo")
+BASELINE_CONDITIONS = ("clean", "noise", "chi")
+# Table I: 10k training episodes of 25 steps, for every algorithm
+PAPER_BUDGET_STEPS = 250_000
+STOP_FILE = "STOP"
+
+
+@dataclass(frozen=True)
+class Job:
+    """One unit of the grid: a training run or a test of a trained run under one attack.
+
+    :param kind: ``"train"`` or ``"test"``.
+    :param condition: how the run trains: ``clean``, ``noise`` (w/ N), ``chi`` (w/ chi*), or
+        ``adversary`` (RMARL with its own adversary).
+    :param attack: for a test: ``none``, ``noise`` or ``chi`` (the same seed's RMARL chi*).
+    """
+
+    kind: str
+    env_id: str
+    algo: str
+    condition: str
+    seed: int
+    attack: str = ""
+
+    @property
+    def run_name(self) -> str:
+        return f"{self.algo}_{self.condition}_s{self.seed}"
+
+    @property
+    def key(self) -> str:
+        suffix = f"@{self.attack}" if self.kind == "test" else ""
+        return f"{self.kind}:{self.env_id}/{self.run_name}{suffix}"
+
+    def requires(self) -> tuple[Job, ...]:
+        """The jobs whose results this one needs."""
+        rmarl = Job("train", self.env_id, "rmarl", "adversary", self.seed)
+        if self.kind == "test":
+            trained = Job("train", self.env_id, self.algo, self.condition, self.seed)
+            return (trained, rmarl) if self.attack == "chi" and trained != rmarl else (trained,)
+        return (rmarl,) if self.condition == "chi" else ()
+
+
+@dataclass
+class Settings:
+    """What every job of one grid shares; stored in ``grid.json`` so a rerun cannot mix settings."""
+
+    output: str
+    budget: str = "paper"
+    test_episodes: int = 2000
+    deterministic: bool = False
+    yaml_dir: str = ""
+    threads: int = 1
+    hyperparams_hash: dict[str, str] = field(default_factory=dict)
+
+    def timesteps(self, hyperparams: dict[str, Any]) -> int:
+        if self.budget == "paper":
+            return PAPER_BUDGET_STEPS
+        if self.budget == "zoo":
+            return int(hyperparams["n_timesteps"])
+        return int(self.budget)
+
+    def yaml_path(self, algo: str) -> Path:
+        return (Path(self.yaml_dir) if self.yaml_dir else HYPERPARAMS_DIR) / f"{algo}.yml"
+
+
+def plan_grid(env_ids: Iterable[str], algos: Iterable[str], seeds: Iterable[int]) -> list[Job]:
+    """Every job of the protocol, dependencies before dependants."""
+    algos = list(algos)
+    if "rmarl" not in algos and any(algo != "rmarl" for algo in algos):
+        raise ValueError("reproduce needs rmarl in --algos: its chi* is what the 'w/ chi*' baselines train under")
+    jobs: list[Job] = []
+    for env_id in env_ids:
+        for seed in seeds:
+            trains = [Job("train", env_id, "rmarl", "adversary", seed)]
+            for algo in algos:
+                if algo == "rmarl" or (algo == "mappo" and env_id in COMPETITIVE_SCENARIOS):
+                    continue  # the paper runs MAPPO on the cooperative scenarios only
+                trains += [Job("train", env_id, algo, condition, seed) for condition in BASELINE_CONDITIONS]
+            jobs += trains
+            for train in trains:
+                attacks = {"clean": ("none",), "noise": ("noise",), "chi": ("chi",)}.get(
+                    train.condition,
+                    ("none", "noise", "chi"),  # RMARL: clean cost, Table III and Table IV
+                )
+                jobs += [Job("test", env_id, train.algo, train.condition, seed, attack) for attack in attacks]
+    return jobs
+
+
+# ---------------------------------------------------------------------------------------------
+# Paths inside the output folder
+
+
+def run_dir(output: str | Path, job: Job) -> Path:
+    return Path(output) / "runs" / job.env_id / job.run_name
+
+
+def result_path(output: str | Path, job: Job) -> Path:
+    if job.kind == "train":
+        return run_dir(output, job) / "train.json"
+    return Path(output) / "tests" / job.env_id / f"{job.run_name}@{job.attack}.json"
+
+
+def chi_path(output: str | Path, env_id: str, seed: int) -> Path:
+    return run_dir(output, Job("train", env_id, "rmarl", "adversary", seed)) / "chi.zip"
+
+
+def write_json(path: Path, data: dict[str, Any]) -> None:
+    atomic_write(path, (json.dumps(data, indent=1) + "\n").encode())
+
+
+def read_result(output: str | Path, job: Job) -> dict[str, Any] | None:
+    path = result_path(output, job)
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+# ---------------------------------------------------------------------------------------------
+# Jobs (run inside worker processes: module-level functions of plain arguments)
+
+
+def stop_requested(output: str | Path) -> bool:
+    return (Path(output) / STOP_FILE).exists()
+
+
+def run_job(job_fields: dict[str, Any], settings_fields: dict[str, Any]) -> dict[str, Any]:
+    """Execute one job in this process; returns ``{"key", "status", "seconds"}``.
+
+    ``status`` is ``done`` (its result file is written), ``interrupted`` (a stop was requested; a
+    training saved its run state) or ``failed`` (with ``error``: one line).
+    """
+    import torch as th
+
+    job, settings = Job(**job_fields), Settings(**settings_fields)
+    th.set_num_threads(max(settings.threads, 1))
+    start = time.perf_counter()
+    try:
+        finished = train_job(job, settings) if job.kind == "train" else test_job(job, settings)
+        status = {"status": "done" if finished else "interrupted"}
+    except Exception as error:  # one failed job must not take the grid down; the report names it
+        status = {"status": "failed", "error": f"{type(error).__name__}: {error}".splitlines()[0]}
+    return {"key": job.key, **status, "seconds": time.perf_counter() - start}
+
+
+def job_hyperparams(job: Job, settings: Settings) -> dict[str, Any]:
+    from sb3_rmarl.zoo.config import load_hyperparams
+    from sb3_rmarl.zoo.train import train_perturbation_config
+
+    hyperparams = load_hyperparams(job.algo, job.env_id, settings.yaml_path(job.algo))
+    hyperparams["n_timesteps"] = settings.timesteps(hyperparams)
+    if job.condition == "noise":
+        hyperparams["train_perturbation"] = train_perturbation_config("noise")
+    elif job.condition == "chi":
+        hyperparams["train_perturbation"] = {
+            "name": "learned_adversary",
+            "path": str(chi_path(settings.output, job.env_id, job.seed)),
+        }
+    return hyperparams
+
+
+class _StopWhenRequested:
+    """Builds an SB3 callback that ends ``learn`` at a step boundary once the grid's stop file exists."""
+
+    @staticmethod
+    def make(output: str, check_every: int = 250):
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        class StopWhenRequested(BaseCallback):
+            def __init__(self):
+                super().__init__()
+                self.stopped = False
+
+            def _on_step(self) -> bool:
+                # a file check every few hundred calls costs nothing next to the env step
+                if self.n_calls % check_every == 0 and stop_requested(output):
+                    self.stopped = True
+                return not self.stopped
+
+        return StopWhenRequested()
+
+
+def train_job(job: Job, settings: Settings) -> bool:
+    """Train one run of the grid into its folder; ``False`` if a stop request ended it early."""
+    import numpy as np
+
+    from sb3_rmarl.common.callbacks import EpisodeRecorder
+    from sb3_rmarl.common.reward_scale import has_paper_scale, to_paper_scale
+    from sb3_rmarl.wrappers import make_marl_env
+    from sb3_rmarl.zoo.config import split_run_keys
+    from sb3_rmarl.zoo.experiment import write_yaml
+
+    folder = run_dir(settings.output, job)
+    folder.mkdir(parents=True, exist_ok=True)
+    hyperparams = job_hyperparams(job, settings)
+    write_yaml(folder / "config.yml", hyperparams)
+    run, kwargs = split_run_keys(hyperparams)
+    env = make_marl_env(
+        job.env_id,
+        n_envs=int(run.get("n_envs", 1)),
+        seed=job.seed,
+        continuous_actions=run.get("continuous_actions", True),
+        env_kwargs=run.get("env_kwargs"),
+    )
+    algo = algorithm_class(job.algo)
+    model = algo("MlpPolicy", env, seed=job.seed, verbose=0, **kwargs)
+    recorder = EpisodeRecorder()
+    stopper = _StopWhenRequested.make(settings.output)
+    start = time.perf_counter()
+    model.learn(int(run["n_timesteps"]), callback=[recorder, stopper])
+    wall_time = time.perf_counter() - start
+    if stopper.stopped:
+        return False
+    model.save(folder / "model.zip")
+    if hasattr(model, "save_adversary"):
+        model.save_adversary(folder / "chi.zip")
+    team = np.asarray(recorder.team_rewards)
+    np.savez(folder / "episodes.npz", team_rewards=team, timesteps=np.asarray(recorder.timesteps))
+    last = team[-1000:]
+    result = {
+        "job": asdict(job),
+        "algo": algo.__name__,
+        "n_timesteps": int(run["n_timesteps"]),
+        "wall_time_s": wall_time,
+        "train_episodes": len(team),
+        "train_last1000_mean": float(last.mean()),
+        "train_last1000_std": float(last.std()),
+        "train_last1000_agent_means": np.mean(recorder.agent_rewards[-1000:], axis=0).tolist(),
+    }
+    if has_paper_scale(job.env_id) and not run.get("env_kwargs"):
+        result["train_last1000_paper_mean"] = float(np.mean(to_paper_scale(job.env_id, last)))
+    write_json(result_path(settings.output, job), result)
+    return True
+
+
+def test_job(job: Job, settings: Settings) -> bool:
+    """Test one trained run under one attack on ``test_episodes`` seeded episodes."""
+    from sb3_rmarl.robustness import evaluate_robustness
+    from sb3_rmarl.zoo.attacks import attack_config
+
+    trained = Job("train", job.env_id, job.algo, job.condition, job.seed)
+    model = algorithm_class(job.algo).load(run_dir(settings.output, trained) / "model.zip")
+    spec = f"chi:{chi_path(settings.output, job.env_id, job.seed)}" if job.attack == "chi" else job.attack
+    config = json.loads((run_dir(settings.output, trained) / "train.json").read_text())
+    env_kwargs = job_hyperparams(trained, settings).get("env_kwargs")
+    report = evaluate_robustness(
+        model,
+        job.env_id,
+        {job.attack: attack_config(spec, radius=1.0)},
+        n_episodes=settings.test_episodes,
+        seed=10_000 + job.seed,
+        deterministic=settings.deterministic,
+        env_kwargs=env_kwargs,
+    )
+    result = {"job": asdict(job), "algo": config["algo"], **asdict(report.results[0])}
+    write_json(result_path(settings.output, job), result)
+    return True
+
+
+# ---------------------------------------------------------------------------------------------
+# Backends: submit ready jobs, collect finished ones; the scheduler below is the same for both
+
+
+class LocalBackend:
+    """A process pool on this machine; workers ignore SIGINT/SIGTERM (the scheduler asks them to stop)."""
+
+    def __init__(self, n_workers: int):
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        self.pool = ProcessPoolExecutor(
+            n_workers, mp_context=multiprocessing.get_context("spawn"), initializer=_ignore_signals
+        )
+        self.n_workers = n_workers
+
+    def submit(self, job: Job, settings: Settings):
+        return self.pool.submit(run_job, asdict(job), asdict(settings))
+
+    def wait(self, handles: list) -> tuple[list[dict[str, Any]], list]:
+        from concurrent.futures import FIRST_COMPLETED, wait
+
+        done, pending = wait(handles, timeout=1.0, return_when=FIRST_COMPLETED)
+        return [future.result() for future in done], list(pending)
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=True)
+
+
+class RayBackend:
+    """The same jobs as Ray tasks (one CPU each) on a cluster, or on a local Ray instance."""
+
+    def __init__(self, n_workers: int, address: str | None):
+        try:
+            import ray
+        except ImportError:
+            raise ValueError("--backend ray needs Ray: pip install 'sb3-rmarl[ray]'") from None
+        self.ray = ray
+        if address:
+            ray.init(address=address, log_to_driver=False)
+        else:
+            ray.init(num_cpus=n_workers, include_dashboard=False, log_to_driver=False)
+        self.n_workers = n_workers
+        self.remote_job = ray.remote(num_cpus=1, max_retries=0)(_ray_job)
+
+    def submit(self, job: Job, settings: Settings):
+        return self.remote_job.remote(asdict(job), asdict(settings))
+
+    def wait(self, handles: list) -> tuple[list[dict[str, Any]], list]:
+        done, pending = self.ray.wait(handles, num_returns=1, timeout=1.0)
+        return [self.ray.get(ref) for ref in done], list(pending)
+
+    def close(self) -> None:
+        self.ray.shutdown()
+
+
+def _ray_job(job_fields: dict[str, Any], settings_fields: dict[str, Any]) -> dict[str, Any]:
+    _ignore_signals()
+    return run_job(job_fields, settings_fields)
+
+
+def _ignore_signals() -> None:
+    # Ctrl-C reaches the whole process group: only the scheduler reacts, and asks the jobs to stop
+    # at a step boundary through the stop file, so no update is cut in half.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
+
+def run_grid(
+    jobs: list[Job],
+    settings: Settings,
+    backend: LocalBackend | RayBackend,
+    on_finish: Callable[[Job, dict[str, Any]], None] = lambda job, status: None,
+) -> dict[str, str]:
+    """Run every job whose result is missing, each once its requirements are met.
+
+    A SIGINT or SIGTERM writes the stop file: running jobs end at a step boundary (a training saves
+    its run state), no new job starts, and this returns. Returns each attempted job's final status.
+    """
+    output = Path(settings.output)
+    (output / STOP_FILE).unlink(missing_ok=True)
+    pending = [job for job in jobs if read_result(output, job) is None]
+    statuses: dict[str, str] = {}
+    in_flight: dict[Any, Job] = {}
+    previous = {sig: signal.signal(sig, _request_stop(output)) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        while pending or in_flight:
+            if not stop_requested(output):
+                for job in list(pending):
+                    if len(in_flight) >= backend.n_workers:
+                        break
+                    blocked = [r for r in job.requires() if read_result(output, r) is None]
+                    if any(statuses.get(r.key, "") in ("failed", "skipped") for r in blocked):
+                        statuses[job.key] = "skipped"  # a requirement failed: report it, run the rest
+                        pending.remove(job)
+                        on_finish(job, {"status": "skipped"})
+                    elif not blocked:
+                        in_flight[backend.submit(job, settings)] = job
+                        pending.remove(job)
+            elif not in_flight:
+                break
+            if not in_flight:
+                if pending and not any(not _blocked(output, job) for job in pending):
+                    break  # everything left waits on a job that never finished
+                continue
+            results, still_running = backend.wait(list(in_flight))
+            for handle in set(in_flight) - set(still_running):
+                job = in_flight.pop(handle)
+                status = next(result for result in results if result["key"] == job.key)
+                statuses[job.key] = status["status"]
+                on_finish(job, status)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return statuses
+
+
+def _blocked(output: Path, job: Job) -> bool:
+    return any(read_result(output, requirement) is None for requirement in job.requires())
+
+
+def _request_stop(output: Path):
+    def handler(signum, frame):
+        (output / STOP_FILE).write_text(str(signum))  # the exit status will say which signal ended the grid
+
+    return handler
+
+
+# ---------------------------------------------------------------------------------------------
+# Command line
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--envs", nargs="+", default=["simple_spread_v3"], help="mpe2 scenario ids")
+    parser.add_argument("--algos", nargs="+", default=list(PAPER_ALGOS), help="rmarl plus any of maddpg m3ddpg mappo")
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1])
+    parser.add_argument(
+        "--budget",
+        default="paper",
+        help="paper (Table I: 10k episodes = 250k steps for every algorithm), zoo (each YAML's n_timesteps), "
+        "or a number of steps",
+    )
+    parser.add_argument("--test-episodes", type=int, default=2000, help="test episodes per trained run and attack")
+    parser.add_argument(
+        "--deterministic", action="store_true", help="test with deterministic actions (default: sampled, as the paper)"
+    )
+    parser.add_argument("--backend", choices=("local", "ray"), default="local")
+    parser.add_argument("-j", "--n-jobs", type=int, default=max(os.cpu_count() or 1, 1), help="parallel jobs")
+    parser.add_argument("--ray-address", default="", help="an existing Ray cluster (default: start a local one)")
+    parser.add_argument("-o", "--output", default="results/reproduce", help="grid folder (reruns resume it)")
+    parser.add_argument("--yaml-dir", default="", help="a folder of <algo>.yml files instead of zoo/hyperparams/")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def check_arguments(args: argparse.Namespace) -> tuple[list[str], list[str], list[int], Settings]:
+    env_ids = [check_env_id(env_id) for env_id in args.envs]
+    for algo in args.algos:
+        algorithm_class(algo)
+        if algo not in PAPER_ALGOS:
+            raise ValueError(f"--algos: {algo!r} is not part of the paper's protocol; valid: {list(PAPER_ALGOS)}")
+    if args.budget not in ("paper", "zoo") and not (args.budget.isdigit() and int(args.budget) > 0):
+        raise ValueError(f"--budget must be paper, zoo or a positive number of steps, got {args.budget!r}")
+    if args.test_episodes < 1:
+        raise ValueError(f"--test-episodes must be >= 1, got {args.test_episodes}")
+    if args.n_jobs < 1:
+        raise ValueError(f"-j must be >= 1, got {args.n_jobs}")
+    if len(set(args.seeds)) != len(args.seeds):
+        raise ValueError(f"--seeds has duplicates: {args.seeds}")
+    settings = Settings(
+        output=str(Path(args.output).resolve()),
+        budget=args.budget,
+        test_episodes=args.test_episodes,
+        deterministic=args.deterministic,
+        yaml_dir=str(Path(args.yaml_dir).resolve()) if args.yaml_dir else "",
+        threads=getattr(args, "threads", 1),
+    )
+    for algo in PAPER_ALGOS:
+        if not settings.yaml_path(algo).is_file():
+            raise ValueError(f"--yaml-dir: {str(settings.yaml_path(algo))!r} does not exist")
+        settings.hyperparams_hash[algo] = _file_hash(settings.yaml_path(algo))
+    return env_ids, list(args.algos), list(args.seeds), settings
+
+
+def _file_hash(path: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+
+
+def check_grid_settings(settings: Settings) -> None:
+    """A grid folder keeps the settings it was started with: a rerun that differs would mix results."""
+    path = Path(settings.output) / "grid.json"
+    shared = {key: value for key, value in asdict(settings).items() if key not in ("output", "threads")}
+    if path.is_file():
+        recorded = json.loads(path.read_text())
+        changed = sorted(key for key in shared if recorded.get(key) != shared[key])
+        if changed:
+            details = ", ".join(f"{key}: {recorded.get(key)!r} -> {shared[key]!r}" for key in changed)
+            raise ValueError(
+                f"{settings.output!r} holds a grid made with other settings ({details}); "
+                "rerun with the same settings or give another -o"
+            )
+    else:
+        write_json(path, shared)
+
+
+def reproduce(args: argparse.Namespace) -> dict[str, Any]:
+    """Run (or resume) the grid, then write ``tables.md``, ``figure2.png`` and ``results.json``."""
+    from sb3_rmarl.zoo import paper_report
+
+    env_ids, algos, seeds, settings = check_arguments(args)
+    output = Path(settings.output)
+    output.mkdir(parents=True, exist_ok=True)
+    check_grid_settings(settings)
+    jobs = plan_grid(env_ids, algos, seeds)
+    todo = [job for job in jobs if read_result(output, job) is None]
+    print(f"reproduce: {len(jobs)} jobs in the grid, {len(jobs) - len(todo)} already done, {len(todo)} to run")
+    progress = None if args.no_progress else _progress_bar(len(todo))
+    failures: list[str] = []
+
+    def on_finish(job: Job, status: dict[str, Any]) -> None:
+        message = f"{job.key}: {status['status']}"
+        if "seconds" in status:
+            message += f" in {status['seconds']:.0f} s"
+        if status["status"] in ("failed", "skipped"):
+            failures.append(f"{job.key}: {status.get('error', 'a job it needs did not finish')}")
+            message += f" ({status.get('error', 'a job it needs did not finish')})"
+        _say(progress, message)
+        if progress is not None and status["status"] != "interrupted":
+            progress.update(1)
+
+    start = time.perf_counter()
+    if todo:
+        backend = LocalBackend(args.n_jobs) if args.backend == "local" else RayBackend(args.n_jobs, args.ray_address)
+        try:
+            run_grid(jobs, settings, backend, on_finish)
+        finally:
+            backend.close()
+            if progress is not None:
+                progress.close()
+    stop_signal = int((output / STOP_FILE).read_text() or signal.SIGINT) if stop_requested(output) else 0
+    summary = paper_report.collect(output, env_ids, algos, seeds)
+    report_settings = {
+        **{key: value for key, value in asdict(settings).items() if key != "hyperparams_hash"},
+        "seeds": seeds,
+        "timesteps_note": f"{PAPER_BUDGET_STEPS} steps" if settings.budget == "paper" else f"{settings.budget}",
+    }
+    (output / "tables.md").write_text(paper_report.to_markdown(summary, algos, report_settings))
+    finished_curves = any(summary[env]["train"] for env in summary)
+    if finished_curves:
+        paper_report.plot_learning_curves(output, env_ids, algos, seeds, output / "figure2.png")
+    statuses = {job.key: "done" if read_result(output, job) is not None else "missing" for job in jobs}
+    write_json(
+        output / "results.json",
+        {"settings": report_settings, "results": summary, "jobs": statuses, "wall_time_s": time.perf_counter() - start},
+    )
+    print(f"Wrote {output / 'tables.md'}, {output / 'figure2.png'} and {output / 'results.json'}")
+    if stop_signal:
+        left = sum(status == "missing" for status in statuses.values())
+        print(f"reproduce: interrupted with {left} jobs left; rerun the same command to resume", flush=True)
+        raise SystemExit(128 + stop_signal)  # the shell's convention for "ended by this signal"
+    if failures:
+        raise ValueError(f"{len(failures)} jobs did not finish; first: {failures[0]}")
+    return summary
+
+
+def _progress_bar(total: int):
+    try:
+        from tqdm import tqdm
+    except ImportError:  # tqdm is an optional extra: plain lines then
+        return None
+    return tqdm(total=total, desc="reproduce", unit="job")
+
+
+def _say(progress: Any, message: str) -> None:
+    if progress is None:
+        print(message, flush=True)
+    else:
+        progress.write(message)
