@@ -17,6 +17,10 @@ from sb3_rmarl.common.action_heads import ACTION_HEADS, actions_from_output, mas
 from sb3_rmarl.common.batched import BatchedMLP, activation_name, get_activation
 from sb3_rmarl.common.layout import AgentLayout
 
+# Adam's multi-tensor loop: bitwise the same updates as the per-tensor default, fewer dispatches
+# (about 15% faster per step on CPU for these small networks). ``optimizer_kwargs`` override it.
+ADAM_DEFAULTS: dict[str, Any] = {"foreach": True}
+
 
 class CriticContext(NamedTuple):
     """The frozen critics' part that stays constant while only each agent's own action changes."""
@@ -105,8 +109,9 @@ class MADDPGPolicy(BasePolicy):
         self.critic_target = copy.deepcopy(self.critic)
         for target in (self.actor_target, self.critic_target):
             target.requires_grad_(False)
-        self.actor.optimizer = th.optim.Adam(self.actor.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
-        self.critic.optimizer = th.optim.Adam(self.critic.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+        adam_kwargs = {**ADAM_DEFAULTS, **self.optimizer_kwargs}
+        self.actor.optimizer = th.optim.Adam(self.actor.parameters(), lr=lr_schedule(1), **adam_kwargs)
+        self.critic.optimizer = th.optim.Adam(self.critic.parameters(), lr=lr_schedule(1), **adam_kwargs)
 
     # ----- actors ------------------------------------------------------------------------------
     def actor_output(self, obs: th.Tensor, target: bool = False) -> th.Tensor:

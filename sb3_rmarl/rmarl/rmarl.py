@@ -14,9 +14,11 @@ from sb3_rmarl.common.buffers import MultiAgentReplayBufferSamples
 from sb3_rmarl.maddpg.maddpg import MADDPG
 from sb3_rmarl.maddpg.policies import CriticContext
 from sb3_rmarl.perturbations import LearnedAdversary
+from sb3_rmarl.rmarl.fused_gda import FusedGDAStep, fused_gda_unsupported
 from sb3_rmarl.rmarl.policies import RMARLPolicy
 
 GDA_MODES = ("simultaneous", "alternating")
+GDA_BACKENDS = ("auto", "fused", "autograd")
 
 
 class RMARL(MADDPG):
@@ -55,6 +57,11 @@ class RMARL(MADDPG):
         (paper: 1.0); ``0`` gives MADDPG with ``gda_steps`` actor steps.
     :param gda_steps: descent-ascent steps per update (paper: 20).
     :param gda_mode: ``"simultaneous"`` or ``"alternating"``, see above.
+    :param gda_backend: how a GDA step computes its gradients, the same maths either way:
+        ``"fused"`` (:class:`~sb3_rmarl.rmarl.fused_gda.FusedGDAStep`: a hand-derived backward in
+        preallocated buffers, one actor forward per step, several times faster on CPU),
+        ``"autograd"`` (the reference: :meth:`_gda_forward` and ``backward``), or ``"auto"``
+        (default: fused where it supports the policy, else autograd).
     :param adversary_learning_rate: Adam learning rate of the adversaries (default: ``learning_rate``).
     :param adversary_net_arch: hidden sizes of each adversary P^i (paper: ``[64, 64]``, ReLU).
     :param adversary_noise_std: optional truncated-normal noise (this std, bounds ``[-1, 1]``) under
@@ -72,6 +79,7 @@ class RMARL(MADDPG):
         perturbation_radius: float = 1.0,
         gda_steps: int = 20,
         gda_mode: str = "simultaneous",
+        gda_backend: str = "auto",
         adversary_learning_rate: float | None = None,
         adversary_net_arch: list[int] | tuple[int, ...] = (64, 64),
         adversary_noise_std: float | None = None,
@@ -85,6 +93,8 @@ class RMARL(MADDPG):
             raise ValueError(f"gda_steps must be an integer >= 1, got {gda_steps!r}")
         if gda_mode not in GDA_MODES:
             raise ValueError(f"Unknown gda_mode {gda_mode!r}; valid modes: {list(GDA_MODES)}")
+        if gda_backend not in GDA_BACKENDS:
+            raise ValueError(f"Unknown gda_backend {gda_backend!r}; valid backends: {list(GDA_BACKENDS)}")
         if adversary_learning_rate is not None and not adversary_learning_rate > 0:
             raise ValueError(f"adversary_learning_rate must be a positive number, got {adversary_learning_rate!r}")
         if len(adversary_net_arch) == 0 or any(int(size) < 1 for size in adversary_net_arch):
@@ -94,7 +104,8 @@ class RMARL(MADDPG):
         if kwargs.get("train_perturbation") is not None:
             raise ValueError("RMARL perturbs with its own adversary: use adversary_noise_std, not train_perturbation")
         self.perturbation_radius = float(perturbation_radius)
-        self.gda_steps, self.gda_mode = gda_steps, gda_mode
+        self.gda_steps, self.gda_mode, self.gda_backend = gda_steps, gda_mode, gda_backend
+        self._fused_gda: FusedGDAStep | None = None
         self.adversary_settings = {
             "perturbation_radius": self.perturbation_radius,
             "adversary_net_arch": [int(size) for size in adversary_net_arch],
@@ -102,7 +113,11 @@ class RMARL(MADDPG):
             "adversary_noise_std": adversary_noise_std,
         }
         super().__init__(policy, env, **kwargs)
-        self._init_kwargs.update(self.adversary_settings, gda_steps=gda_steps, gda_mode=gda_mode)
+        self._init_kwargs.update(
+            self.adversary_settings, gda_steps=gda_steps, gda_mode=gda_mode, gda_backend=gda_backend
+        )
+        if gda_backend == "fused" and fused_gda_unsupported(self.policy) is not None:
+            raise ValueError(f"gda_backend='fused' does not support this policy: {fused_gda_unsupported(self.policy)}")
 
     def _policy_extra_kwargs(self) -> dict[str, Any]:
         return dict(self.adversary_settings)
@@ -112,7 +127,7 @@ class RMARL(MADDPG):
         self.adversary, self.adversary_target = self.policy.adversary, self.policy.adversary_target
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "adversary", "adversary_target"]
+        return [*super()._excluded_save_params(), "adversary", "adversary_target", "_fused_gda"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
@@ -183,8 +198,39 @@ class RMARL(MADDPG):
         self._optimizer_step(self.adversary, adversary_q.sum())
         return actor_loss.detach(), mean_q.detach()
 
+    def _fused_gda_step(self) -> FusedGDAStep | None:
+        """The fused GDA step for the current policy, or ``None`` where the autograd reference runs."""
+        if self.gda_backend == "autograd" or fused_gda_unsupported(self.policy) is not None:
+            return None
+        if self._fused_gda is None or self._fused_gda.policy is not self.policy:
+            self._fused_gda = FusedGDAStep(self.policy, self.actor_regularization)
+        return self._fused_gda
+
+    def _fused_policy_update(self, fused: FusedGDAStep, batch: MultiAgentReplayBufferSamples) -> dict[str, th.Tensor]:
+        """:meth:`_policy_update` with :class:`FusedGDAStep`: the same steps, gradients written out by hand."""
+        fused.prepare(batch.observations, self._gda_context(batch))
+        first_q = None
+        for _ in range(self.gda_steps):
+            if self.gda_mode == "simultaneous":
+                mean_q, _, actor_loss = fused.step(actor_grads=True, adversary_grads=True, regularize=True)
+                self._check_finite("GDA actor loss", actor_loss)
+                self._optimizer_step(self.actor)
+                self._optimizer_step(self.adversary)
+            else:
+                mean_q, _, actor_loss = fused.step(actor_grads=True, adversary_grads=False, regularize=True)
+                self._check_finite("GDA actor loss", actor_loss)
+                self._optimizer_step(self.actor)
+                adversary_q, _, _ = fused.step(actor_grads=False, adversary_grads=True, regularize=False)
+                self._check_finite("GDA adversary loss", adversary_q)
+                self._optimizer_step(self.adversary)
+            first_q = mean_q if first_q is None else first_q
+        return {"actor_loss": actor_loss, "q_value": mean_q, "q_value_first_gda_step": first_q}
+
     def _policy_update(self, batch: MultiAgentReplayBufferSamples) -> dict[str, th.Tensor]:
         """Lines 11-15: ``gda_steps`` descent-ascent steps of actors and adversaries on one minibatch."""
+        fused = self._fused_gda_step()
+        if fused is not None:
+            return self._fused_policy_update(fused, batch)
         gda_step = self._simultaneous_gda_step if self.gda_mode == "simultaneous" else self._alternating_gda_step
         context = self._gda_context(batch)
         first_q = None

@@ -1,0 +1,331 @@
+"""One descent-ascent step of RMARL with a hand-derived backward pass, in preallocated buffers.
+
+The reference step (:meth:`RMARL._gda_forward` and autograd) spends most of its time outside the
+matrix products: a second actor forward for the regulariser (its branch detaches the perturbation),
+fresh allocations for every activation and gradient (a 3 x 1024 x 64 float tensor is 768 KiB, so
+every new one lands in cold memory), weight gradients of the frozen critics' graph bookkeeping and
+layout copies of transposed views. This module computes exactly the same losses and gradients:
+
+- forward: adversary P^i -> rho^i(o^i) = o^i + d * tanh(P^i(o^i)) -> actor pi^i -> action head ->
+  the frozen critics from the per-minibatch context (:meth:`MADDPGPolicy.own_action_context`);
+- backward by the chain rule, written out layer by layer: the actor's weights get the gradient of
+  ``-mean Q + c * regulariser``; the adversary gets the gradient of ``+mean Q`` alone (what the
+  detached regulariser branch and the gradient reversal give in the reference). Both gradients come
+  from ONE actor forward: the backward runs two delta chains through the actor (the total one for
+  the actor's weights, the Q one down to its input for the adversary), by linearity of backprop;
+- every tensor lives in a buffer allocated once per batch size and reused by all GDA steps, so the
+  working set stays in cache.
+
+The Gumbel noise is drawn with the same call, shape and memory order as the reference
+(:func:`~sb3_rmarl.common.action_heads.gumbel_softmax_sample`), so both paths consume the random
+stream identically and agree to float rounding (``tests/test_fused_gda.py``).
+
+Supported: ReLU or tanh actors and critics, the ``gumbel_softmax`` (soft or straight-through hard)
+and ``deterministic`` heads, no adversary training noise. :func:`fused_gda_unsupported` names what
+is not; RMARL then uses the autograd reference.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import torch as th
+from torch import nn
+
+from sb3_rmarl.common.action_heads import _MASKED_LOGIT
+from sb3_rmarl.common.batched import BatchedLinear, BatchedMLP
+from sb3_rmarl.maddpg.policies import CriticContext
+
+if TYPE_CHECKING:
+    from sb3_rmarl.rmarl.policies import RMARLPolicy
+
+_ACTIVATIONS = {nn.ReLU: "relu", nn.Tanh: "tanh"}
+
+
+def _activation_kinds(network: BatchedMLP) -> list[str] | None:
+    """The activation name after each hidden layer, or ``None`` if one is not ReLU/tanh."""
+    kinds = []
+    for module in network.net:
+        if isinstance(module, BatchedLinear):
+            continue
+        kind = _ACTIVATIONS.get(type(module))
+        if kind is None:
+            return None
+        kinds.append(kind)
+    return kinds
+
+
+def fused_gda_unsupported(policy: RMARLPolicy) -> str | None:
+    """Why the fused step cannot run this policy (``None``: it can)."""
+    if policy.adversary_noise_std is not None:
+        return "adversary_noise_std is set (training noise under the adversary)"
+    for name in ("actor", "critic", "adversary"):
+        if _activation_kinds(getattr(policy, name)) is None:
+            return f"the {name} uses an activation other than ReLU or tanh"
+    if policy.action_head not in ("gumbel_softmax", "deterministic"):
+        return f"action head {policy.action_head!r}"
+    if policy.critic.output_mask is not None or policy.actor.output_mask is not None:
+        return "actor or critic with an output mask"
+    return None
+
+
+def _partial_mask(mask: th.Tensor | None) -> th.Tensor | None:
+    """The mask, or ``None`` where it keeps everything (multiplying by ones is skipped: same values)."""
+    return None if mask is None or bool(mask.all()) else mask
+
+
+def _mask_(tensor: th.Tensor, mask: th.Tensor | None) -> th.Tensor:
+    return tensor if mask is None else tensor.mul_(mask)
+
+
+def _softmax_(logits: th.Tensor) -> th.Tensor:
+    """In-place softmax over the last axis; ``th.softmax`` is several times slower on CPU for 5 entries."""
+    logits -= logits.amax(dim=-1, keepdim=True)
+    logits.exp_()
+    return logits.div_(logits.sum(dim=-1, keepdim=True))
+
+
+def _activate_(buffer: th.Tensor, kind: str) -> None:
+    if kind == "relu":
+        buffer.clamp_min_(0.0)
+    else:
+        buffer.tanh_()
+
+
+def _activation_backward_(delta: th.Tensor, activated: th.Tensor, kind: str) -> None:
+    """``delta *= f'(pre-activation)``, with f' written through the activation's output (in place)."""
+    if kind == "relu":
+        th.ops.aten.threshold_backward.grad_input(delta, activated, 0.0, grad_input=delta)
+    else:
+        th.ops.aten.tanh_backward.grad_input(delta, activated, grad_input=delta)
+
+
+class _MLPBuffers:
+    """Activations and deltas of one batched MLP at one batch size (layer inputs kept for the backward)."""
+
+    def __init__(self, network: BatchedMLP, batch_size: int, device: th.device, with_input: bool = True):
+        self.linears = [module for module in network.net if isinstance(module, BatchedLinear)]
+        self.kinds = _activation_kinds(network) or []
+        n_agents = self.linears[0].n_agents
+        sizes = [self.linears[0].in_features] + [layer.out_features for layer in self.linears]
+        # inputs[l]: the input of linear l (inputs[0] is the masked network input); outputs: the last pre-activation
+        # (without ``with_input``, as for the critics, the first layer's input is replaced by a context)
+        input_size = sizes[0] if with_input else 0
+        self.inputs = [th.empty(n_agents, batch_size, size, device=device) for size in [input_size, *sizes[1:-1]]]
+        self.output = th.empty(n_agents, batch_size, sizes[-1], device=device)
+        self.deltas = [th.empty(n_agents, batch_size, size, device=device) for size in sizes[1:]]
+        self.second_deltas = [th.empty(n_agents, batch_size, size, device=device) for size in sizes[1:]]
+        self.input_grad = th.empty(n_agents, batch_size, input_size, device=device)
+        self.weight_grads = [th.empty_like(layer.weight) for layer in self.linears]
+        self.bias_grads = [th.empty_like(layer.bias) for layer in self.linears]
+
+    def forward(self) -> th.Tensor:
+        """Run the network on ``inputs[0]`` (already filled and masked); return the last pre-activation."""
+        for depth, layer in enumerate(self.linears):
+            last = depth == len(self.linears) - 1
+            out = self.output if last else self.inputs[depth + 1]
+            th.baddbmm(layer.bias, self.inputs[depth], layer.weight, out=out)
+            if not last:
+                _activate_(out, self.kinds[depth])
+        return self.output
+
+    def backward(self, delta_out: th.Tensor, deltas: list[th.Tensor], weights: bool, input_grad: bool) -> None:
+        """Backpropagate ``delta_out`` (gradient at the last pre-activation) with the given delta buffers.
+
+        :param weights: write the parameters' gradients into ``weight_grads`` / ``bias_grads``.
+        :param input_grad: write the gradient of the network input into ``input_grad``.
+        """
+        delta = delta_out
+        for depth in range(len(self.linears) - 1, -1, -1):
+            layer = self.linears[depth]
+            if weights:
+                th.bmm(self.inputs[depth].transpose(1, 2), delta, out=self.weight_grads[depth])
+                th.sum(delta, dim=1, keepdim=True, out=self.bias_grads[depth])
+            if depth == 0:
+                if input_grad:
+                    th.bmm(delta, layer.weight.transpose(1, 2), out=self.input_grad)
+                break
+            previous = deltas[depth - 1]
+            th.bmm(delta, layer.weight.transpose(1, 2), out=previous)
+            _activation_backward_(previous, self.inputs[depth], self.kinds[depth - 1])
+            delta = previous
+
+    def set_grads(self) -> None:
+        for layer, weight_grad, bias_grad in zip(self.linears, self.weight_grads, self.bias_grads):
+            layer.weight.grad, layer.bias.grad = weight_grad, bias_grad
+
+
+class FusedGDAStep:
+    """Losses and gradients of one GDA step on one minibatch, without autograd (see the module docstring).
+
+    :meth:`prepare` takes the minibatch and critic context once per update; each :meth:`step` then
+    runs one forward and backward and writes the requested gradients into the parameters' ``.grad``
+    (the optimiser step, with its per-agent clipping, stays the caller's).
+
+    :param policy: the RMARL policy (its current weights are read at every step).
+    :param actor_regularization: ``c``, the weight of the logit regulariser in the actor loss.
+    """
+
+    def __init__(self, policy: RMARLPolicy, actor_regularization: float):
+        reason = fused_gda_unsupported(policy)
+        if reason is not None:
+            raise ValueError(f"the fused GDA step does not support this policy: {reason}")
+        self.policy = policy
+        self.actor_regularization = float(actor_regularization)
+        self._batch_size: int | None = None
+
+    def _allocate(self, batch_size: int, device: th.device) -> None:
+        policy = self.policy
+        self.adversary_buffers = _MLPBuffers(policy.adversary, batch_size, device)
+        self.actor_buffers = _MLPBuffers(policy.actor, batch_size, device)
+        self.critic_buffers = _MLPBuffers(policy.critic, batch_size, device, with_input=False)
+        n_agents, act_dim = policy.layout.n_agents, policy.layout.max_act_dim
+        self.direction = th.empty(n_agents, batch_size, policy.layout.max_obs_dim, device=device)
+        shape = (n_agents, batch_size, act_dim)
+        self.soft, self.actions, self.own = (th.empty(shape, device=device) for _ in range(3))
+        # the reference draws its Gumbel noise batch-major (rand_like of a contiguous [batch, n, act]
+        # tensor): draw it in that memory order too, so both paths see the same numbers
+        self.noise = th.empty(batch_size, n_agents, act_dim, device=device)
+        self.action_grad, self.raw_grad_q, self.raw_grad_total = (th.empty(shape, device=device) for _ in range(3))
+        self._batch_size = batch_size
+        # masks that keep everything (homogeneous teams) are skipped
+        self.act_mask = _partial_mask(policy.act_mask[:, None, :])
+        self.actor_mask = _partial_mask(policy.actor.input_mask)
+        self.adversary_in_mask = _partial_mask(policy.adversary.input_mask)
+        self.adversary_out_mask = _partial_mask(policy.adversary.output_mask)
+
+    @th.no_grad()
+    def prepare(self, observations: th.Tensor, context: CriticContext) -> None:
+        """Take the minibatch's true observations ``[batch, n_agents, obs]`` and the critics' context."""
+        batch_size = observations.shape[0]
+        if self._batch_size != batch_size:
+            self._allocate(batch_size, observations.device)
+        self.observations = observations.transpose(0, 1).contiguous()  # agent-major, as every network wants
+        _mask_(self.adversary_buffers.inputs[0].copy_(self.observations), self.adversary_in_mask)
+        self.context = context
+
+    # ----- forward ---------------------------------------------------------------------------------
+    def _forward(self) -> tuple[th.Tensor, th.Tensor]:
+        """Mean Q^i ``[n_agents]`` and the regulariser ``[n_agents]``; fills every buffer for the backward."""
+        policy = self.policy
+        adversary_out = _mask_(self.adversary_buffers.forward(), self.adversary_out_mask)
+        th.tanh(adversary_out, out=self.direction)
+        actor_input = self.actor_buffers.inputs[0]
+        # rho = o + d * tanh(P(o)) * mask, then the actor's own input mask: (rho * mask)
+        _mask_(actor_input.copy_(self.direction), self.actor_mask)
+        _mask_(actor_input.mul_(policy.perturbation_radius).add_(self.observations), self.actor_mask)
+        raw = self.actor_buffers.forward()
+        self._action_head_forward(raw)
+        critic = self.critic_buffers
+        _mask_(self.own.copy_(self.actions), self.act_mask)
+        # the critic's first layer: context (x, a^-i) + own action rows; then the rest of the critic
+        first_hidden = critic.inputs[1]
+        th.baddbmm(self.context.hidden, self.own, self.context.own_weight, out=first_hidden)
+        _activate_(first_hidden, critic.kinds[0])
+        for depth in range(1, len(critic.linears)):
+            layer, last = critic.linears[depth], depth == len(critic.linears) - 1
+            out = critic.output if last else critic.inputs[depth + 1]
+            th.baddbmm(layer.bias, critic.inputs[depth], layer.weight, out=out)
+            if not last:
+                _activate_(out, critic.kinds[depth])
+        mean_q = critic.output.mean(dim=(1, 2))
+        masked_raw = raw if self.act_mask is None else raw * self.act_mask
+        regularizer = masked_raw.square().sum(dim=(1, 2)) / (policy.act_mask.sum(dim=1) * raw.shape[1])
+        return mean_q, regularizer
+
+    def _action_head_forward(self, raw: th.Tensor) -> None:
+        policy = self.policy
+        if policy.action_head == "gumbel_softmax":
+            # gumbel_softmax_sample: the same draw and formula (masked entries get a huge negative
+            # logit after the noise instead of before: exactly zero probability either way)
+            self.noise.uniform_().clamp_(1e-10, 1.0 - 1e-7)
+            th.sub(raw, self.noise.log_().neg_().log_().transpose(0, 1), out=self.soft)
+            if self.act_mask is not None:
+                self.soft.masked_fill_(self.act_mask == 0, _MASKED_LOGIT)
+            _softmax_(self.soft)
+            if policy.discrete:  # straight-through: the value of the hard one-hot, the gradient of soft
+                one_hot = th.nn.functional.one_hot(self.soft.argmax(dim=-1), raw.shape[-1]).to(raw.dtype)
+                th.add(one_hot - self.soft, self.soft, out=self.actions)
+            else:
+                self.actions.copy_(self.soft)
+        else:
+            low, high = policy.action_low[:, None, :], policy.action_high[:, None, :]
+            th.tanh(raw, out=self.soft)  # kept for the backward: 1 - tanh^2
+            _mask_(th.add(self.soft, 1.0, out=self.actions).mul_(0.5).mul_(high - low).add_(low), self.act_mask)
+
+    # ----- backward --------------------------------------------------------------------------------
+    def _action_head_backward(self, raw: th.Tensor) -> None:
+        """``raw_grad_q`` = d(sum_i mean Q^i) / d raw, from ``action_grad`` = d(...) / d action."""
+        policy = self.policy
+        grad = self.action_grad
+        if policy.action_head == "gumbel_softmax":
+            # softmax backward: soft * (g - sum(g * soft)); masked logits get no gradient
+            inner = th.linalg.vecdot(grad, self.soft).unsqueeze(-1)
+            th.sub(grad, inner, out=self.raw_grad_q)
+            _mask_(self.raw_grad_q.mul_(self.soft), self.act_mask)
+        else:
+            low, high = policy.action_low[:, None, :], policy.action_high[:, None, :]
+            _mask_(self.raw_grad_q.copy_(grad), self.act_mask)
+            self.raw_grad_q.mul_((high - low) * 0.5)
+            th.ops.aten.tanh_backward.grad_input(self.raw_grad_q, self.soft, grad_input=self.raw_grad_q)
+
+    def _q_backward(self) -> None:
+        """From d(sum_i mean Q^i)/dQ = 1/batch through the frozen critics and the head to the actor output."""
+        critic = self.critic_buffers
+        deltas, last = critic.deltas, len(critic.linears) - 1
+        # the last layer has one output and its gradient is the constant 1/batch: its input gradient
+        # is the weight row times 1/batch for every sample (the product a K=1 bmm would form)
+        previous = deltas[last - 1]
+        top_rows = critic.linears[last].weight.transpose(1, 2) * (1.0 / critic.output.shape[1])
+        previous.copy_(top_rows.expand_as(previous))
+        _activation_backward_(previous, critic.inputs[last], critic.kinds[last - 1])
+        delta = previous
+        for depth in range(last - 1, 0, -1):
+            previous = deltas[depth - 1]
+            th.bmm(delta, critic.linears[depth].weight.transpose(1, 2), out=previous)
+            _activation_backward_(previous, critic.inputs[depth], critic.kinds[depth - 1])
+            delta = previous
+        th.bmm(delta, self.context.own_weight.transpose(1, 2), out=self.action_grad)
+        _mask_(self.action_grad, self.act_mask)
+        self._action_head_backward(self.actor_buffers.output)
+
+    @th.no_grad()
+    def step(
+        self, actor_grads: bool, adversary_grads: bool, regularize: bool
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """One forward and backward on the prepared minibatch.
+
+        :param actor_grads: write the gradient of ``sum_i (-mean Q^i + c * reg^i)`` (``c = 0`` unless
+            ``regularize``) into the actor's ``.grad``.
+        :param adversary_grads: write the gradient of ``sum_i mean Q^i`` into the adversary's ``.grad``.
+        :param regularize: include the regulariser in the actor's loss.
+        :return: mean Q^i, the regulariser (zeros without ``regularize``) and the actor loss, each ``[n_agents]``.
+        """
+        policy = self.policy
+        mean_q, regularizer = self._forward()
+        if not regularize:
+            regularizer = th.zeros_like(regularizer)
+        actor_loss = -mean_q + self.actor_regularization * regularizer
+        self._q_backward()
+        actor, raw = self.actor_buffers, self.actor_buffers.output
+        if actor_grads:
+            # d(actor loss)/d raw = -d(mean Q)/d raw + c * 2 * raw * mask / (count * batch)
+            total = self.raw_grad_total
+            th.neg(self.raw_grad_q, out=total)
+            if regularize and self.actor_regularization != 0.0:
+                counts = policy.act_mask.sum(dim=1).view(-1, 1, 1) * raw.shape[1]
+                scale = 2.0 * self.actor_regularization / counts
+                total.addcmul_(raw if self.act_mask is None else raw * self.act_mask, scale)
+            actor.backward(total, actor.deltas, weights=True, input_grad=False)
+            actor.set_grads()
+        if adversary_grads:
+            # the Q chain down to the actor's input: rho's gradient (times the masks and d), then P's
+            actor.backward(self.raw_grad_q, actor.second_deltas, weights=False, input_grad=True)
+            adversary = self.adversary_buffers
+            direction_grad = _mask_(actor.input_grad, self.actor_mask).mul_(policy.perturbation_radius)
+            out_grad = adversary.deltas[-1]
+            th.ops.aten.tanh_backward.grad_input(direction_grad, self.direction, grad_input=out_grad)
+            _mask_(out_grad, self.adversary_out_mask)
+            adversary.backward(out_grad, adversary.deltas, weights=True, input_grad=False)
+            adversary.set_grads()
+        return mean_q, regularizer, actor_loss

@@ -1,0 +1,152 @@
+"""The fused GDA step (hand-derived backward) computes what the autograd reference computes.
+
+Values and gradients of one step are compared for every supported configuration (heads, activations,
+padded heterogeneous teams, both GDA modes); whole updates are compared end to end; unsupported
+configurations fall back to the reference.
+"""
+
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_rmarl import RMARL
+from sb3_rmarl.rmarl.fused_gda import FusedGDAStep, fused_gda_unsupported
+from sb3_rmarl.wrappers import make_marl_env
+
+# float32 rounding of differently ordered sums, far below any gradient's scale
+TOLERANCE = {"rtol": 1e-4, "atol": 1e-7}
+
+CONFIGS = {
+    "spread, gumbel soft": ("simple_spread_v3", True, {}),
+    "speaker-listener (padded), gumbel soft": ("simple_speaker_listener_v4", True, {}),
+    "speaker-listener, discrete (straight-through)": ("simple_speaker_listener_v4", False, {}),
+    "spread, deterministic head, tanh": (
+        "simple_spread_v3",
+        True,
+        {"action_head": "deterministic", "activation_fn": "tanh"},
+    ),
+    "push (competitive), tanh": ("simple_push_v3", True, {"activation_fn": "tanh", "critic_net_arch": [32, 16, 8]}),
+}
+
+
+def _model(env_id, continuous=True, policy_kwargs=None, **kwargs):
+    env = make_marl_env(env_id, seed=0, continuous_actions=continuous)
+    settings = {"learning_starts": 100, "batch_size": 64, "train_freq": 10, "buffer_size": 5_000, "gda_steps": 2}
+    model = RMARL("MlpPolicy", env, seed=0, policy_kwargs=policy_kwargs, **{**settings, **kwargs})
+    model.learn(300)  # trained a little: weights and Adam states away from their initial values
+    model.policy.set_training_mode(True)
+    return model
+
+
+def _grads(modules):
+    return {
+        f"{name}.{key}": param.grad.clone()
+        for name, module in modules.items()
+        for key, param in module.named_parameters()
+    }
+
+
+def _reference_simultaneous(model, batch, context, seed):
+    """The autograd reference's gradients of one simultaneous step (as ``_simultaneous_gda_step`` forms them)."""
+    th.manual_seed(seed)
+    model.actor.optimizer.zero_grad(set_to_none=True)
+    model.adversary.optimizer.zero_grad(set_to_none=True)
+    mean_q, regularizer = model._gda_forward(batch, context, reverse_gradient=True)
+    (-mean_q + model.actor_regularization * regularizer).sum().backward()
+    return mean_q.detach(), regularizer.detach(), _grads({"actor": model.actor, "adversary": model.adversary})
+
+
+@pytest.mark.parametrize("config", list(CONFIGS))
+def test_one_simultaneous_step_equals_autograd(config):
+    env_id, continuous, policy_kwargs = CONFIGS[config]
+    model = _model(env_id, continuous, policy_kwargs)
+    batch = model.replay_buffer.sample(128)
+    context = model._gda_context(batch)
+    model.critic.requires_grad_(False)
+    mean_q, regularizer, expected = _reference_simultaneous(model, batch, context, seed=3)
+
+    fused = FusedGDAStep(model.policy, model.actor_regularization)
+    fused.prepare(batch.observations, context)
+    th.manual_seed(3)  # the same Gumbel noise: drawn with the same call, shape and memory order
+    fused_q, fused_regularizer, fused_loss = fused.step(actor_grads=True, adversary_grads=True, regularize=True)
+    got = _grads({"actor": model.actor, "adversary": model.adversary})
+
+    th.testing.assert_close(fused_q, mean_q, **TOLERANCE)
+    th.testing.assert_close(fused_regularizer, regularizer, **TOLERANCE)
+    th.testing.assert_close(fused_loss, -mean_q + model.actor_regularization * regularizer, **TOLERANCE)
+    assert expected.keys() == got.keys()
+    for name in expected:
+        assert expected[name].abs().max() > 0, name  # a real gradient, not a vacuous comparison
+        th.testing.assert_close(got[name], expected[name], **TOLERANCE, msg=name)
+
+
+def test_alternating_half_steps_equal_autograd():
+    """Actor half-step (adversary frozen, regulariser on) and adversary half-step (actor frozen, +Q)."""
+    model = _model("simple_speaker_listener_v4", gda_mode="alternating")
+    batch = model.replay_buffer.sample(128)
+    context = model._gda_context(batch)
+    model.critic.requires_grad_(False)
+    fused = FusedGDAStep(model.policy, model.actor_regularization)
+    fused.prepare(batch.observations, context)
+
+    th.manual_seed(1)
+    model.actor.optimizer.zero_grad(set_to_none=True)
+    mean_q, regularizer = model._gda_forward(batch, context)
+    (-mean_q + model.actor_regularization * regularizer).sum().backward()
+    expected_actor = _grads({"actor": model.actor})
+    th.manual_seed(1)
+    fused_q, _, _ = fused.step(actor_grads=True, adversary_grads=False, regularize=True)
+    th.testing.assert_close(fused_q, mean_q.detach(), **TOLERANCE)
+    for name, grad in _grads({"actor": model.actor}).items():
+        th.testing.assert_close(grad, expected_actor[name], **TOLERANCE, msg=name)
+
+    th.manual_seed(2)
+    model.adversary.optimizer.zero_grad(set_to_none=True)
+    adversary_q, _ = model._gda_forward(batch, context, regularize=False)
+    adversary_q.sum().backward()
+    expected_adversary = _grads({"adversary": model.adversary})
+    th.manual_seed(2)
+    fused_q, fused_regularizer, _ = fused.step(actor_grads=False, adversary_grads=True, regularize=False)
+    th.testing.assert_close(fused_q, adversary_q.detach(), **TOLERANCE)
+    assert th.equal(fused_regularizer, th.zeros_like(fused_regularizer))
+    for name, grad in _grads({"adversary": model.adversary}).items():
+        th.testing.assert_close(grad, expected_adversary[name], **TOLERANCE, msg=name)
+
+
+@pytest.mark.parametrize("gda_mode", ["simultaneous", "alternating"])
+def test_whole_updates_equal_autograd(gda_mode):
+    """Two models, same seed and buffer: three full updates (critic, 5 GDA steps, targets) agree."""
+    models = {}
+    for backend in ("autograd", "fused"):
+        model = RMARL(
+            "MlpPolicy",
+            make_marl_env("simple_spread_v3", seed=0),
+            seed=0,
+            gda_mode=gda_mode,
+            gda_backend=backend,
+            learning_starts=10**9,
+            batch_size=128,
+            gda_steps=5,
+        )
+        model.learn(400)  # collection only (learning_starts not reached): identical buffers
+        th.manual_seed(7)
+        np.random.seed(7)
+        model.train(3, 128)
+        models[backend] = model
+    reference, fused = models["autograd"].policy.state_dict(), models["fused"].policy.state_dict()
+    assert reference.keys() == fused.keys()
+    for name in reference:
+        th.testing.assert_close(fused[name], reference[name], rtol=1e-4, atol=1e-6, msg=name)
+
+
+def test_unsupported_policies_fall_back_to_autograd():
+    model = RMARL("MlpPolicy", make_marl_env("simple_spread_v3"), seed=0, adversary_noise_std=0.5)
+    assert "adversary_noise_std" in fused_gda_unsupported(model.policy)
+    assert model._fused_gda_step() is None
+    elu = RMARL("MlpPolicy", make_marl_env("simple_spread_v3"), seed=0, policy_kwargs={"activation_fn": "elu"})
+    assert elu._fused_gda_step() is None
+    with pytest.raises(ValueError, match="does not support"):
+        RMARL("MlpPolicy", make_marl_env("simple_spread_v3"), adversary_noise_std=0.5, gda_backend="fused")
+    with pytest.raises(ValueError, match="Unknown gda_backend"):
+        RMARL("MlpPolicy", make_marl_env("simple_spread_v3"), gda_backend="jit")
+    assert RMARL("MlpPolicy", make_marl_env("simple_spread_v3"), gda_backend="autograd")._fused_gda_step() is None
