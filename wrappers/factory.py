@@ -141,6 +141,14 @@ def make_marl_env(
     vec_env = (vec_env_cls or DummyVecEnv)([make_env(rank) for rank in range(n_envs)])
     # the env seeds are applied at the next reset (VecEnv.seed semantics)
     vec_env.seed(seed)
+    # how to build this env again (run states rebuild it, then restore its dynamic state)
+    vec_env.marl_env_spec = {
+        "env_id": name,
+        "n_envs": n_envs,
+        "continuous_actions": bool(continuous_actions),
+        "env_kwargs": dict(env_kwargs or {}),
+        "monitor": monitor,
+    }
     return vec_env
 
 

@@ -128,6 +128,8 @@ class MultiAgentReplayBuffer(BaseBuffer):
         tmp_path = path.with_name(path.name + ".tmp")
         with open(tmp_path, "wb") as file:
             np.savez(file, meta=meta, layout=np.array(str(self.layout.to_dict())), **arrays)
+            file.flush()
+            os.fsync(file.fileno())  # on disk before the rename: a crash never leaves a truncated buffer
         os.replace(tmp_path, path)
 
     def load(self, path: str | os.PathLike) -> None:

@@ -2,8 +2,14 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+from typing import Any
+
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_rmarl.common.resume import save_run_state
 
 
 class EpisodeRecorder(BaseCallback):
@@ -36,3 +42,40 @@ class EpisodeRecorder(BaseCallback):
         if not self.team_rewards:
             raise ValueError("no training episode has finished yet")
         return float(np.mean(self.team_rewards[-n_episodes:]))
+
+
+class RunStateCheckpoint(BaseCallback):
+    """Write a run state (:func:`~sb3_rmarl.common.resume.save_run_state`) every ``save_freq`` steps.
+
+    The run state is written at the first collection boundary at or after each multiple of
+    ``save_freq`` (``_on_rollout_start``: between two steps, where a run resumes exactly), replacing
+    the previous one atomically.
+
+    :param save_freq: environment steps between run states (every env of the VecEnv counts, as in
+        ``num_timesteps``).
+    :param folder: the run-state folder.
+    :param extra_envs: other envs to capture with it (e.g. ``{"eval": eval_env}``).
+    """
+
+    def __init__(
+        self, save_freq: int, folder: str | os.PathLike, extra_envs: dict[str, Any] | None = None, verbose: int = 0
+    ):
+        super().__init__(verbose)
+        if isinstance(save_freq, bool) or not isinstance(save_freq, int) or save_freq < 1:
+            raise ValueError(f"save_freq must be a positive integer, got {save_freq!r}")
+        self.save_freq, self.folder, self.extra_envs = save_freq, Path(folder), extra_envs
+        self._next_save = save_freq
+
+    def _init_callback(self) -> None:
+        self._next_save = (self.model.num_timesteps // self.save_freq + 1) * self.save_freq
+
+    def _on_rollout_start(self) -> None:
+        steps = self.model.num_timesteps  # self.num_timesteps is only refreshed by on_step
+        if steps >= self._next_save:
+            save_run_state(self.model, self.folder, self.extra_envs)
+            self._next_save = (steps // self.save_freq + 1) * self.save_freq
+            if self.verbose >= 1:
+                print(f"Saved the run state at step {steps} to {self.folder}")
+
+    def _on_step(self) -> bool:
+        return True

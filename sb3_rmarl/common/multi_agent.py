@@ -107,10 +107,42 @@ class MultiAgentMixin:
             self._logger = Logger(folder=None, output_formats=[])
         self._agent_returns = np.zeros((self.n_envs, self.layout.n_agents), dtype=np.float64)
         self.ep_agent_info_buffer: deque[np.ndarray] = deque(maxlen=self._stats_window_size)
+        self._stop_requested = False  # see request_stop
+        self._stopped_mid_step = False  # learn was stopped by a callback's _on_step returning False
+        self._clean_boundary = True  # between two steps: a run state taken now resumes exactly
 
     def _perturbation_save_params(self) -> list[str]:
         """A frozen chi* used for training travels inside the model's checkpoint."""
         return ["train_perturbation.network"] if isinstance(self.train_perturbation, LearnedAdversary) else []
+
+    # ----- stopping between two steps ---------------------------------------------------------------
+    def request_stop(self) -> None:
+        """Make ``learn`` return at the next collection boundary, where a run state resumes exactly.
+
+        The boundary is the start of the next collection (every ``train_freq`` steps for off-policy
+        algorithms, every rollout for MAPPO): the previous steps are stored and their update done. Safe
+        to call from a callback or a signal handler. A callback's ``_on_step`` returning ``False``
+        stops SB3 in the middle of a step instead (its transition is dropped), which cannot be resumed.
+        A request made outside ``learn`` stops the next ``learn`` at its first boundary.
+        """
+        self._stop_requested = True
+
+    def _stop_at_boundary(self) -> bool:
+        """Start of a collection: the state is clean here; consume a pending stop request."""
+        self._clean_boundary = True
+        stop, self._stop_requested = self._stop_requested, False
+        return stop
+
+    def learn(self, *args: Any, **kwargs: Any) -> Any:
+        self._stopped_mid_step = False
+        try:
+            result = super().learn(*args, **kwargs)
+        except BaseException:
+            self._clean_boundary = False  # left in the middle of a step or an update
+            raise
+        # finished or stopped by request_stop: after an update or before a collection, both clean
+        self._clean_boundary = not self._stopped_mid_step
+        return result
 
     def _setup_learn(self, *args: Any, **kwargs: Any) -> Any:
         if self.env is None:

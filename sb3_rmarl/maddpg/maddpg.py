@@ -8,11 +8,14 @@ import numpy as np
 import torch as th
 import torch.nn.functional as F
 from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, RolloutReturn, TrainFreq
 from stable_baselines3.common.utils import polyak_update
+from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_rmarl.common.action_heads import logit_regularizer
 from sb3_rmarl.common.batched import clip_grad_norm_per_agent
@@ -221,6 +224,7 @@ class MADDPG(CheckpointMixin, MultiAgentMixin, OffPolicyAlgorithm):
         :return: the env actions and the critic-side actions stored in the buffer.
         """
         del learning_starts
+        self._clean_boundary = False  # a step begins; it ends stored, in the middle of the next collection
         with th.no_grad():
             obs = th.as_tensor(self._last_obs, dtype=th.float32, device=self.device)
             raw = self.policy.actor_output(self._actor_input(obs))
@@ -232,6 +236,25 @@ class MADDPG(CheckpointMixin, MultiAgentMixin, OffPolicyAlgorithm):
                 buffer_actions = th.clamp(noisy, self.policy.action_low, self.policy.action_high) * self.policy.act_mask
             env_actions = self.policy.to_env_actions(buffer_actions)
         return env_actions.cpu().numpy(), buffer_actions.cpu().numpy()
+
+    def collect_rollouts(
+        self,
+        env: VecEnv,
+        callback: BaseCallback,
+        train_freq: TrainFreq,
+        replay_buffer: ReplayBuffer,
+        action_noise: ActionNoise | None = None,
+        learning_starts: int = 0,
+        log_interval: int | None = None,
+    ) -> RolloutReturn:
+        """SB3's collection of ``train_freq`` steps, unless :meth:`request_stop` asked to stop here first."""
+        if self._stop_at_boundary():
+            return RolloutReturn(0, 0, continue_training=False)
+        rollout = super().collect_rollouts(
+            env, callback, train_freq, replay_buffer, action_noise, learning_starts, log_interval
+        )
+        self._stopped_mid_step = not rollout.continue_training  # a callback's _on_step returned False
+        return rollout
 
     # ----- the update, as small named steps --------------------------------------------------------
     def _target_actions(self, next_obs: th.Tensor) -> th.Tensor:

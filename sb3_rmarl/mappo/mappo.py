@@ -217,6 +217,8 @@ class MAPPO(CheckpointMixin, MultiAgentMixin, OnPolicyAlgorithm):
         self, env: VecEnv, callback: BaseCallback, rollout_buffer: MultiAgentRolloutBuffer, n_rollout_steps: int
     ) -> bool:
         """Fill the rollout buffer with ``n_rollout_steps`` steps per env of the current policy (SB3 hook)."""
+        if self._stop_at_boundary():  # request_stop: stop here, between a finished update and a new rollout
+            return False
         assert self._last_obs is not None, "No previous observation was provided"
         self.policy.set_training_mode(False)
         rollout_buffer.reset()
@@ -234,9 +236,11 @@ class MAPPO(CheckpointMixin, MultiAgentMixin, OnPolicyAlgorithm):
             if low is not None:  # the Gaussian is unbounded; the buffer keeps the unclipped sample
                 env_actions = np.clip(env_actions, low, high)
             new_obs, rewards, dones, infos = env.step(env_actions)
+            self._clean_boundary = False  # until the next rollout starts: a run state is taken between rollouts
             self.num_timesteps += env.num_envs
             callback.update_locals(locals())
             if not callback.on_step():
+                self._stopped_mid_step = True  # this step is not stored: the run cannot resume exactly
                 return False
             self._update_info_buffer(infos, dones)
             n_steps += 1
