@@ -4,12 +4,19 @@ from __future__ import annotations
 
 import argparse
 import shlex
+import shutil
 import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+import yaml
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
+from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_rmarl.common.callbacks import RunStateCheckpoint
+from sb3_rmarl.common.interrupt import StopSignals, StopTrainingOnSignal
+from sb3_rmarl.common.resume import has_run_state, load_run_state, remaining_timesteps, save_run_state
 from sb3_rmarl.wrappers import make_marl_env
 from sb3_rmarl.zoo.config import (
     algorithm_class,
@@ -19,18 +26,27 @@ from sb3_rmarl.zoo.config import (
     split_run_keys,
     validate_keys,
 )
-from sb3_rmarl.zoo.experiment import new_experiment_dir, write_yaml
+from sb3_rmarl.zoo.experiment import new_experiment_dir, read_config, write_yaml
+
+RUN_STATE_DIR = "run_state"  # inside the experiment folder: what --resume continues from
+# settings a resumed run may change: they do not change what it learns
+RESUME_OVERRIDABLE = ("resume", "device", "verbose", "progress")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--algo", required=True, help="maddpg, m3ddpg, rmarl, mappo")
-    parser.add_argument("--env", required=True, help="an mpe2 scenario id, e.g. simple_spread_v3")
+    parser.add_argument("--algo", help="maddpg, m3ddpg, rmarl, mappo (required unless --resume)")
+    parser.add_argument("--env", help="an mpe2 scenario id, e.g. simple_spread_v3 (required unless --resume)")
     parser.add_argument("-f", "--folder", default="logs", help="log folder")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("-n", "--n-timesteps", type=int, default=-1, help="override n_timesteps")
     parser.add_argument("--eval-freq", type=int, default=25_000, help="evaluate every N steps (<= 0: never)")
     parser.add_argument("--eval-episodes", type=int, default=20)
-    parser.add_argument("--save-freq", type=int, default=-1, help="checkpoint every N steps (<= 0: never)")
+    parser.add_argument(
+        "--save-freq",
+        type=int,
+        default=-1,
+        help="every N steps: an rl-zoo model checkpoint and the run state that --resume continues from (<= 0: never)",
+    )
     parser.add_argument("-params", "--hyperparams", nargs="+", help="overrides key:value (YAML values)")
     parser.add_argument("-yaml", "--yaml-file", help="a hyperparameter file instead of zoo/hyperparams/<algo>.yml")
     parser.add_argument("--env-kwargs", nargs="+", help="scenario kwargs key:value, e.g. N:4")
@@ -44,6 +60,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--progress", action="store_true", help="progress bar")
     parser.add_argument("-i", "--trained-agent", help="continue training this model (.zip)")
     parser.add_argument("--verbose", type=int, default=1)
+    parser.add_argument(
+        "--resume",
+        metavar="EXPERIMENT_FOLDER",
+        help="continue an interrupted experiment (e.g. logs/rmarl/simple_spread_v3_1) from its run state to its "
+        "n_timesteps, bit-identically; only --device, --verbose and --progress may be given with it",
+    )
 
 
 def train_perturbation_config(spec: str) -> dict[str, Any] | None:
@@ -75,19 +97,28 @@ def build_hyperparams(args: argparse.Namespace) -> dict[str, Any]:
     return hyperparams
 
 
-def make_callbacks(args: argparse.Namespace, model: Any, exp_dir: Path, run: dict[str, Any]) -> list[BaseCallback]:
+def make_eval_env(args: argparse.Namespace, run: dict[str, Any]) -> VecEnv | None:
+    """The evaluation env (seed + 10_000), or ``None`` without evaluation."""
+    if args.eval_freq <= 0:
+        return None
+    return make_marl_env(
+        args.env,
+        seed=args.seed + 10_000,
+        continuous_actions=run.get("continuous_actions", True),
+        env_kwargs=run.get("env_kwargs"),
+    )
+
+
+def make_callbacks(
+    args: argparse.Namespace, model: Any, exp_dir: Path, run: dict[str, Any], eval_env: VecEnv | None = None
+) -> list[BaseCallback]:
+    """Evaluation (``--eval-freq``), model checkpoints and run states (``--save-freq``)."""
     n_envs = int(run.get("n_envs", 1))
     callbacks: list[BaseCallback] = []
     if args.eval_freq > 0:
-        eval_env = make_marl_env(
-            args.env,
-            seed=args.seed + 10_000,
-            continuous_actions=run.get("continuous_actions", True),
-            env_kwargs=run.get("env_kwargs"),
-        )
         callbacks.append(
             EvalCallback(
-                eval_env,
+                eval_env if eval_env is not None else make_eval_env(args, run),
                 n_eval_episodes=args.eval_episodes,
                 eval_freq=max(args.eval_freq // n_envs, 1),
                 best_model_save_path=str(exp_dir),
@@ -105,11 +136,28 @@ def make_callbacks(args: argparse.Namespace, model: Any, exp_dir: Path, run: dic
                 verbose=args.verbose,
             )
         )
+        callbacks.append(RunStateCheckpoint(args.save_freq, exp_dir / RUN_STATE_DIR, _extra_envs(callbacks)))
     return callbacks
 
 
+def _extra_envs(callbacks: list[BaseCallback]) -> dict[str, VecEnv]:
+    """The evaluation env goes into run states too: evaluations after a resume are the uninterrupted run's."""
+    evaluations = [callback for callback in callbacks if isinstance(callback, EvalCallback)]
+    return {"eval": evaluations[0].eval_env} if evaluations else {}
+
+
 def train(args: argparse.Namespace) -> Path:
-    """Run one training; returns the experiment folder. Ctrl-C saves the model before leaving."""
+    """Run one training (or continue one with ``--resume``); returns the experiment folder.
+
+    SIGINT / SIGTERM stop the run at the next collection boundary (never inside an update): the run
+    state (``<experiment>/run_state/``) and the model are saved, one line on stderr says how to resume,
+    and the process exits with status 128 + the signal number (130 for SIGINT, 143 for SIGTERM). A
+    second signal stops at once, the way the process would have without this handling.
+    """
+    if args.resume:
+        return resume(args)
+    if not args.algo or not args.env:
+        raise ValueError("--algo and --env are required (or --resume <experiment folder>)")
     args.env = check_env_id(args.env)
     algo = algorithm_class(args.algo)
     hyperparams = build_hyperparams(args)
@@ -119,13 +167,7 @@ def train(args: argparse.Namespace) -> Path:
     write_yaml(exp_dir / "args.yml", vars(args))
     (exp_dir / "command.txt").write_text(shlex.join([sys.executable, "-m", "sb3_rmarl.zoo", *sys.argv[1:]]) + "\n")
 
-    env = make_marl_env(
-        args.env,
-        n_envs=int(run.get("n_envs", 1)),
-        seed=args.seed,
-        continuous_actions=run.get("continuous_actions", True),
-        env_kwargs=run.get("env_kwargs"),
-    )
+    env = make_train_env(args, run)
     tensorboard_log = str(exp_dir / "tensorboard") if args.tensorboard else None
     if args.trained_agent:
         model = algo.load(args.trained_agent, env=env, device=args.device, tensorboard_log=tensorboard_log)
@@ -143,20 +185,142 @@ def train(args: argparse.Namespace) -> Path:
             tensorboard_log=tensorboard_log,
             **kwargs,
         )
-    print(f"Training {algo.__name__} on {args.env} for {run['n_timesteps']} steps into {exp_dir}", flush=True)
-    try:
-        model.learn(
-            int(run["n_timesteps"]),
-            callback=make_callbacks(args, model, exp_dir, run),
-            progress_bar=args.progress,
-            reset_num_timesteps=not args.trained_agent,
-            tb_log_name=algo.__name__,
-        )
-    except KeyboardInterrupt:
-        print("Interrupted: saving the model before leaving", flush=True)
-    finally:
-        save_outputs(model, exp_dir, args.env)
+    eval_env = make_eval_env(args, run)
+    callbacks = make_callbacks(args, model, exp_dir, run, eval_env)
+    message = f"Training {algo.__name__} on {args.env} for {run['n_timesteps']} steps into {exp_dir}"
+    learn(args, model, exp_dir, callbacks, int(run["n_timesteps"]), not args.trained_agent, message)
     return exp_dir
+
+
+def make_train_env(args: argparse.Namespace, run: dict[str, Any]) -> VecEnv:
+    return make_marl_env(
+        args.env,
+        n_envs=int(run.get("n_envs", 1)),
+        seed=args.seed,
+        continuous_actions=run.get("continuous_actions", True),
+        env_kwargs=run.get("env_kwargs"),
+    )
+
+
+def learn(
+    args: argparse.Namespace,
+    model: Any,
+    exp_dir: Path,
+    callbacks: list[BaseCallback],
+    n_timesteps: int,
+    reset_num_timesteps: bool,
+    message: str,
+) -> None:
+    """``model.learn`` under :class:`StopSignals`; the outputs, or on a signal the run state, are saved."""
+    with StopSignals() as signals:
+        print(message, flush=True)  # once the handlers are in place: from here a signal stops cleanly
+        try:
+            model.learn(
+                n_timesteps,
+                callback=[*callbacks, StopTrainingOnSignal(signals)],
+                progress_bar=args.progress,
+                reset_num_timesteps=reset_num_timesteps,
+                tb_log_name=type(model).__name__,
+            )
+        except Exception:
+            save_outputs(model, exp_dir, args.env)  # e.g. the NaN guard, which stops before the weights change
+            raise
+        if signals.received is not None and remaining_timesteps(model) > 0:
+            save_run_state(model, exp_dir / RUN_STATE_DIR, _extra_envs(callbacks))
+            save_outputs(model, exp_dir, args.env)
+            resume_command = shlex.join([sys.executable, "-m", "sb3_rmarl.zoo", "train", "--resume", str(exp_dir)])
+            print(
+                f"Interrupted by {signals.received.name} at step {model.num_timesteps} of {model._total_timesteps}: "
+                f"run state saved; resume with: {resume_command}",
+                file=sys.stderr,
+                flush=True,
+            )
+            sys.exit(signals.exit_status)
+    save_outputs(model, exp_dir, args.env)
+    shutil.rmtree(exp_dir / RUN_STATE_DIR, ignore_errors=True)  # finished: nothing left to resume
+
+
+def resume(args: argparse.Namespace) -> Path:
+    """``--resume``: continue an experiment from its run state with its own saved settings."""
+    exp_dir = Path(args.resume)
+    given = _settings_given(args)
+    if given:
+        raise ValueError(f"--resume continues with the experiment's own settings; drop {', '.join(given)}")
+    saved_args_path = exp_dir / "args.yml"
+    if not saved_args_path.is_file():
+        raise ValueError(f"{str(exp_dir)!r} has no args.yml: not an experiment folder of the zoo")
+    saved = yaml.safe_load(saved_args_path.read_text())
+    if not isinstance(saved, dict) or not saved.get("algo") or not saved.get("env"):
+        raise ValueError(f"{str(saved_args_path)!r} does not name the experiment's --algo and --env")
+    if not has_run_state(exp_dir / RUN_STATE_DIR):
+        raise ValueError(
+            f"{str(exp_dir)!r} has no run state to resume (written on SIGINT/SIGTERM and every --save-freq steps; "
+            "a finished experiment has none)"
+        )
+    run_args = argparse.Namespace(**{**saved, **{name: getattr(args, name) for name in RESUME_OVERRIDABLE}})
+    run_args.resume = None
+    algo = algorithm_class(run_args.algo)
+    run, _ = split_run_keys(read_config(exp_dir))
+    eval_env = make_eval_env(run_args, run)
+    model = load_run_state(
+        exp_dir / RUN_STATE_DIR,
+        env=make_train_env(run_args, run),
+        device=args.device,
+        extra_envs={"eval": eval_env} if eval_env is not None else None,
+        verbose=args.verbose,
+        tensorboard_log=str(exp_dir / "tensorboard") if run_args.tensorboard else None,
+    )
+    if type(model) is not algo:
+        raise ValueError(
+            f"the run state in {str(exp_dir)!r} is of {type(model).__name__}, args.yml says {run_args.algo}"
+        )
+    with open(exp_dir / "command.txt", "a") as file:
+        file.write(shlex.join([sys.executable, "-m", "sb3_rmarl.zoo", *sys.argv[1:]]) + "\n")
+    callbacks = make_callbacks(run_args, model, exp_dir, run, eval_env)
+    continue_callbacks(callbacks, model, exp_dir)
+    message = (
+        f"Resuming {algo.__name__} on {run_args.env} at step {model.num_timesteps} of {model._total_timesteps} "
+        f"in {exp_dir}"
+    )
+    learn(run_args, model, exp_dir, callbacks, remaining_timesteps(model), False, message)
+    return exp_dir
+
+
+def _settings_given(args: argparse.Namespace) -> list[str]:
+    """Options set on the command line besides ``--resume`` and those it allows."""
+    parser = argparse.ArgumentParser(add_help=False)
+    add_arguments(parser)
+    defaults = vars(parser.parse_args([]))
+    return [
+        "--" + name.replace("_", "-")
+        for name, default in defaults.items()
+        if name not in RESUME_OVERRIDABLE and getattr(args, name, default) != default
+    ]
+
+
+def continue_callbacks(callbacks: list[BaseCallback], model: Any, exp_dir: Path) -> None:
+    """Callbacks of a resumed run count from its step (their ``*_freq`` fire where they did) and keep
+    the evaluation history, so ``evaluations.npz`` and ``best_model.zip`` are the uninterrupted run's."""
+    for callback in callbacks:
+        callback.n_calls = model.num_timesteps // model.n_envs  # n_calls counts vec-env steps
+        if isinstance(callback, EvalCallback):
+            restore_evaluations(callback, exp_dir / "evaluations.npz", model.num_timesteps)
+
+
+def restore_evaluations(callback: EvalCallback, path: Path, up_to_step: int) -> None:
+    """Reload an ``EvalCallback``'s history from its ``evaluations.npz`` (evaluations up to ``up_to_step``)."""
+    if not path.is_file():
+        return
+    with np.load(path, allow_pickle=False) as archive:
+        keep = archive["timesteps"] <= up_to_step
+        callback.evaluations_timesteps = archive["timesteps"][keep].tolist()
+        callback.evaluations_results = archive["results"][keep].tolist()
+        callback.evaluations_length = archive["ep_lengths"][keep].tolist()
+        if "successes" in archive.files:
+            callback.evaluations_successes = archive["successes"][keep].tolist()
+    means = [np.mean(results) for results in callback.evaluations_results]
+    if means:
+        callback.best_mean_reward, callback.last_mean_reward = float(max(means)), float(means[-1])
 
 
 def save_outputs(model: Any, exp_dir: Path, env_id: str) -> None:
