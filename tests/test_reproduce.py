@@ -171,16 +171,17 @@ def test_bad_reproduce_arguments_fail_in_one_line(tmp_path, arguments, message):
     assert message in result.stderr and len(result.stderr.strip().splitlines()) == 1
 
 
-def test_sigterm_stops_the_grid_cleanly_and_the_rerun_redoes_nothing(tmp_path):
+@pytest.mark.parametrize("stop_signal", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_stops_the_grid_cleanly_and_the_rerun_redoes_nothing(tmp_path, stop_signal):
     yaml_dir, output = tiny_yaml_dir(tmp_path / "yaml", steps=1500), tmp_path / "grid"
     command = reproduce_command(yaml_dir, output, "--algos", "rmarl", "maddpg", "-j", "1")
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 300
     while not list(output.glob("runs/*/*/train.json")) and time.monotonic() < deadline:
         time.sleep(0.05)
-    process.send_signal(signal.SIGTERM)
+    process.send_signal(stop_signal)
     stdout, stderr = process.communicate(timeout=300)
-    assert process.returncode == 128 + signal.SIGTERM, stdout + stderr
+    assert process.returncode == 128 + stop_signal, stdout + stderr
     assert "rerun the same command to resume" in stdout
     assert "Traceback" not in stderr
     finished = result_files(output)
