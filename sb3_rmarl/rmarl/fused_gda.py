@@ -92,6 +92,22 @@ def _activate_(buffer: th.Tensor, kind: str) -> None:
         buffer.tanh_()
 
 
+def _linear_(out: th.Tensor, x: th.Tensor, weight: th.Tensor, offset: th.Tensor, kind: str | None) -> None:
+    """``out = f(offset + x @ weight)``, ``f`` the activation ``kind`` (``None``: none).
+
+    ReLU layers take the product alone and add the offset (bias, or the critics' context) in the
+    ReLU's pass (``_add_relu_``): ``baddbmm`` would first copy the broadcast offset into ``out`` and
+    then read it back, two more passes over a tensor too big for the cache.
+    """
+    if kind == "relu":
+        th.bmm(x, weight, out=out)
+        th._add_relu_(out, offset)
+        return
+    th.baddbmm(offset, x, weight, out=out)
+    if kind is not None:
+        _activate_(out, kind)
+
+
 def _activation_backward_(delta: th.Tensor, activated: th.Tensor, kind: str) -> None:
     """``delta *= f'(pre-activation)``, with f' written through the activation's output (in place)."""
     if kind == "relu":
@@ -124,9 +140,7 @@ class _MLPBuffers:
         for depth, layer in enumerate(self.linears):
             last = depth == len(self.linears) - 1
             out = self.output if last else self.inputs[depth + 1]
-            th.baddbmm(layer.bias, self.inputs[depth], layer.weight, out=out)
-            if not last:
-                _activate_(out, self.kinds[depth])
+            _linear_(out, self.inputs[depth], layer.weight, layer.bias, None if last else self.kinds[depth])
         return self.output
 
     def backward(self, delta_out: th.Tensor, deltas: list[th.Tensor], weights: bool, input_grad: bool) -> None:
@@ -219,15 +233,11 @@ class FusedGDAStep:
         critic = self.critic_buffers
         _mask_(self.own.copy_(self.actions), self.act_mask)
         # the critic's first layer: context (x, a^-i) + own action rows; then the rest of the critic
-        first_hidden = critic.inputs[1]
-        th.baddbmm(self.context.hidden, self.own, self.context.own_weight, out=first_hidden)
-        _activate_(first_hidden, critic.kinds[0])
+        _linear_(critic.inputs[1], self.own, self.context.own_weight, self.context.hidden, critic.kinds[0])
         for depth in range(1, len(critic.linears)):
             layer, last = critic.linears[depth], depth == len(critic.linears) - 1
             out = critic.output if last else critic.inputs[depth + 1]
-            th.baddbmm(layer.bias, critic.inputs[depth], layer.weight, out=out)
-            if not last:
-                _activate_(out, critic.kinds[depth])
+            _linear_(out, critic.inputs[depth], layer.weight, layer.bias, None if last else critic.kinds[depth])
         mean_q = critic.output.mean(dim=(1, 2))
         masked_raw = raw if self.act_mask is None else raw * self.act_mask
         regularizer = masked_raw.square().sum(dim=(1, 2)) / (policy.act_mask.sum(dim=1) * raw.shape[1])
