@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch as th
 
 from sb3_rmarl.zoo.paper_report import _pooled
 from sb3_rmarl.zoo.reproduce import Job, plan_grid
@@ -171,10 +172,30 @@ def test_bad_reproduce_arguments_fail_in_one_line(tmp_path, arguments, message):
     assert message in result.stderr and len(result.stderr.strip().splitlines()) == 1
 
 
+SIGNAL_GRID = ("--algos", "rmarl", "maddpg", "-j", "1")
+
+
+@pytest.fixture(scope="module")
+def uninterrupted_grid(tmp_path_factory):
+    """The grid of the signal tests, run without interruption: what a stopped-and-resumed grid must equal."""
+    folder = tmp_path_factory.mktemp("reference")
+    yaml_dir, output = tiny_yaml_dir(folder / "yaml", steps=1500), folder / "grid"
+    result = run(reproduce_command(yaml_dir, output, *SIGNAL_GRID))
+    assert result.returncode == 0, result.stdout + result.stderr
+    return output
+
+
+def trained_weights(output: Path, run_name: str) -> dict:
+    from sb3_rmarl.zoo.config import algorithm_class
+
+    model = algorithm_class(run_name.split("_")[0]).load(output / "runs/simple_spread_v3" / run_name / "model.zip")
+    return model.policy.state_dict()
+
+
 @pytest.mark.parametrize("stop_signal", [signal.SIGTERM, signal.SIGINT])
-def test_a_signal_stops_the_grid_cleanly_and_the_rerun_redoes_nothing(tmp_path, stop_signal):
+def test_a_signal_stops_the_grid_cleanly_and_the_rerun_redoes_nothing(tmp_path, stop_signal, uninterrupted_grid):
     yaml_dir, output = tiny_yaml_dir(tmp_path / "yaml", steps=1500), tmp_path / "grid"
-    command = reproduce_command(yaml_dir, output, "--algos", "rmarl", "maddpg", "-j", "1")
+    command = reproduce_command(yaml_dir, output, *SIGNAL_GRID)
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 300
     while not list(output.glob("runs/*/*/train.json")) and time.monotonic() < deadline:
@@ -186,15 +207,29 @@ def test_a_signal_stops_the_grid_cleanly_and_the_rerun_redoes_nothing(tmp_path, 
     assert "Traceback" not in stderr
     finished = result_files(output)
     assert 0 < len([name for name in finished if name.endswith("train.json")]) < 4  # half-finished
+    # the training in flight stopped at a step boundary and left its run state
+    assert list(output.glob("runs/*/*/run_state/LATEST")) and list(output.glob("runs/*/*/episodes_so_far.npz"))
 
     resumed = run(command)
     assert resumed.returncode == 0, resumed.stdout + resumed.stderr
     after = result_files(output)
     assert {name: after[name] for name in finished} == finished  # nothing finished was redone
-    assert len([name for name in after if name.endswith("train.json")]) == 4
     assert json.loads((output / "results.json").read_text())["jobs"].keys() == {
         job.key for job in plan_grid(["simple_spread_v3"], ["rmarl", "maddpg"], [0])
     }
+    # ... and the whole grid, the run continued from its run state included, equals the uninterrupted one
+    trains = sorted(path.parent.name for path in output.glob("runs/*/*/train.json"))
+    assert len(trains) == 4
+    assert any(
+        json.loads((output / "runs/simple_spread_v3" / name / "train.json").read_text())["resumed"] for name in trains
+    )
+    for name in trains:
+        ours = np.load(output / "runs/simple_spread_v3" / name / "episodes.npz")["team_rewards"]
+        reference = np.load(uninterrupted_grid / "runs/simple_spread_v3" / name / "episodes.npz")["team_rewards"]
+        assert np.array_equal(ours, reference), name
+        ours, reference = trained_weights(output, name), trained_weights(uninterrupted_grid, name)
+        assert all(th.equal(ours[key], reference[key]) for key in reference), name
+    assert not list(output.glob("runs/*/*/run_state"))  # finished runs drop their run state
 
 
 def test_ray_backend_runs_the_same_grid_on_a_local_ray_instance(tmp_path):

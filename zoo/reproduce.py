@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import signal
 import time
 from collections.abc import Callable, Iterable
@@ -191,31 +192,36 @@ def job_hyperparams(job: Job, settings: Settings) -> dict[str, Any]:
 
 
 class _StopWhenRequested:
-    """Builds an SB3 callback that ends ``learn`` at a step boundary once the grid's stop file exists."""
+    """Builds an SB3 callback that asks the model to stop (at its next collection boundary, where a run
+    state resumes exactly) once the grid's stop file exists."""
 
     @staticmethod
     def make(output: str, check_every: int = 250):
         from stable_baselines3.common.callbacks import BaseCallback
 
         class StopWhenRequested(BaseCallback):
-            def __init__(self):
-                super().__init__()
-                self.stopped = False
-
             def _on_step(self) -> bool:
                 # a file check every few hundred calls costs nothing next to the env step
                 if self.n_calls % check_every == 0 and stop_requested(output):
-                    self.stopped = True
-                return not self.stopped
+                    self.model.request_stop()
+                return True
 
         return StopWhenRequested()
 
 
+RUN_STATE_DIR, RECORDER_FILE = "run_state", "episodes_so_far.npz"
+
+
 def train_job(job: Job, settings: Settings) -> bool:
-    """Train one run of the grid into its folder; ``False`` if a stop request ended it early."""
+    """Train one run of the grid into its folder; ``False`` if a stop request ended it early.
+
+    A stopped run leaves its run state (:func:`~sb3_rmarl.common.resume.save_run_state`) and the
+    episodes recorded so far; the next attempt continues from them, bit-identically.
+    """
     import numpy as np
 
     from sb3_rmarl.common.callbacks import EpisodeRecorder
+    from sb3_rmarl.common.resume import load_run_state, remaining_timesteps, save_run_state
     from sb3_rmarl.common.reward_scale import has_paper_scale, to_paper_scale
     from sb3_rmarl.wrappers import make_marl_env
     from sb3_rmarl.zoo.config import split_run_keys
@@ -226,25 +232,43 @@ def train_job(job: Job, settings: Settings) -> bool:
     hyperparams = job_hyperparams(job, settings)
     write_yaml(folder / "config.yml", hyperparams)
     run, kwargs = split_run_keys(hyperparams)
-    env = make_marl_env(
-        job.env_id,
-        n_envs=int(run.get("n_envs", 1)),
-        seed=job.seed,
-        continuous_actions=run.get("continuous_actions", True),
-        env_kwargs=run.get("env_kwargs"),
-    )
+
+    def make_env():
+        return make_marl_env(
+            job.env_id,
+            n_envs=int(run.get("n_envs", 1)),
+            seed=job.seed,
+            continuous_actions=run.get("continuous_actions", True),
+            env_kwargs=run.get("env_kwargs"),
+        )
+
     algo = algorithm_class(job.algo)
-    model = algo("MlpPolicy", env, seed=job.seed, verbose=0, **kwargs)
-    recorder = EpisodeRecorder()
-    stopper = _StopWhenRequested.make(settings.output)
+    recorder, earlier_seconds, model = EpisodeRecorder(), 0.0, None
+    saved = _saved_episodes(folder)
+    if saved is not None:
+        model = load_run_state(folder / RUN_STATE_DIR, env=make_env(), verbose=0)
+        if model.num_timesteps != int(saved["num_timesteps"]):
+            model = None  # killed between the two writes of a stop: the files disagree, start over
+        else:
+            recorder.restore(saved)
+            earlier_seconds = float(saved["seconds"])
+            n_steps, reset = remaining_timesteps(model), False
+    if model is None:
+        model = algo("MlpPolicy", make_env(), seed=job.seed, verbose=0, **kwargs)
+        n_steps, reset = int(run["n_timesteps"]), True
     start = time.perf_counter()
-    model.learn(int(run["n_timesteps"]), callback=[recorder, stopper])
-    wall_time = time.perf_counter() - start
-    if stopper.stopped:
+    model.learn(n_steps, callback=[recorder, _StopWhenRequested.make(settings.output)], reset_num_timesteps=reset)
+    wall_time = earlier_seconds + time.perf_counter() - start
+    if remaining_timesteps(model) > 0:  # stopped on request, at a collection boundary
+        save_run_state(model, folder / RUN_STATE_DIR)
+        arrays = {**recorder.state_arrays(), "num_timesteps": model.num_timesteps, "seconds": wall_time}
+        atomic_write(folder / RECORDER_FILE, _npz_bytes(arrays))
         return False
     model.save(folder / "model.zip")
     if hasattr(model, "save_adversary"):
         model.save_adversary(folder / "chi.zip")
+    shutil.rmtree(folder / RUN_STATE_DIR, ignore_errors=True)  # its replay buffer alone can be 100+ MB
+    (folder / RECORDER_FILE).unlink(missing_ok=True)
     team = np.asarray(recorder.team_rewards)
     np.savez(folder / "episodes.npz", team_rewards=team, timesteps=np.asarray(recorder.timesteps))
     last = team[-1000:]
@@ -253,6 +277,7 @@ def train_job(job: Job, settings: Settings) -> bool:
         "algo": algo.__name__,
         "n_timesteps": int(run["n_timesteps"]),
         "wall_time_s": wall_time,
+        "resumed": not reset,
         "train_episodes": len(team),
         "train_last1000_mean": float(last.mean()),
         "train_last1000_std": float(last.std()),
@@ -262,6 +287,28 @@ def train_job(job: Job, settings: Settings) -> bool:
         result["train_last1000_paper_mean"] = float(np.mean(to_paper_scale(job.env_id, last)))
     write_json(result_path(settings.output, job), result)
     return True
+
+
+def _saved_episodes(folder: Path) -> dict[str, Any] | None:
+    """What a stopped attempt recorded, if it left a run state too."""
+    import numpy as np
+
+    from sb3_rmarl.common.resume import has_run_state
+
+    if not (has_run_state(folder / RUN_STATE_DIR) and (folder / RECORDER_FILE).is_file()):
+        return None
+    with np.load(folder / RECORDER_FILE, allow_pickle=False) as data:
+        return {key: data[key] for key in data.files}
+
+
+def _npz_bytes(arrays: dict[str, Any]) -> bytes:
+    import io
+
+    import numpy as np
+
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    return buffer.getvalue()
 
 
 def test_job(job: Job, settings: Settings) -> bool:

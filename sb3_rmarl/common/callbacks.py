@@ -38,6 +38,23 @@ class EpisodeRecorder(BaseCallback):
                 self._running[index] = 0.0
         return True
 
+    def state_arrays(self) -> dict[str, np.ndarray]:
+        """Everything recorded so far (and the running returns of unfinished episodes), as arrays for an npz."""
+        n_agents = len(self.agent_rewards[0]) if self.agent_rewards else 0
+        return {
+            "team_rewards": np.asarray(self.team_rewards, dtype=np.float64),
+            "agent_rewards": np.asarray(self.agent_rewards, dtype=np.float64).reshape(-1, n_agents),
+            "timesteps": np.asarray(self.timesteps, dtype=np.int64),
+            "running": np.zeros((0, 0)) if self._running is None else self._running,
+        }
+
+    def restore(self, arrays: dict[str, np.ndarray]) -> None:
+        """Continue from :meth:`state_arrays` (a run resumed from its run state)."""
+        self.team_rewards = [float(value) for value in arrays["team_rewards"]]
+        self.agent_rewards = [row.copy() for row in arrays["agent_rewards"]]
+        self.timesteps = [int(value) for value in arrays["timesteps"]]
+        self._running = None if arrays["running"].size == 0 else arrays["running"].copy()
+
     def last_mean(self, n_episodes: int = 1000) -> float:
         if not self.team_rewards:
             raise ValueError("no training episode has finished yet")
