@@ -84,6 +84,42 @@ def _attack_for_another_team():
     PerturbedObservation(make_marl_env(SPREAD), attack)
 
 
+def _missing_run_state(tmp_path):
+    from sb3_rmarl.common.resume import load_run_state
+
+    load_run_state(tmp_path / "run_state")
+
+
+def _corrupt_run_state(tmp_path):
+    from sb3_rmarl.common.resume import load_run_state
+
+    (tmp_path / "run_state" / "state_000001").mkdir(parents=True)
+    (tmp_path / "run_state" / "LATEST").write_text("state_000001")
+    (tmp_path / "run_state" / "state_000001" / "run_state.json").write_text("{not json")
+    load_run_state(tmp_path / "run_state")
+
+
+def _reproduce_arguments(tmp_path, *arguments):
+    import argparse
+
+    from sb3_rmarl.zoo.reproduce import add_arguments, check_arguments, check_grid_settings
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    for extra in ((), arguments):
+        check_grid_settings(check_arguments(parser.parse_args(["-o", str(tmp_path / "grid"), *extra]))[-1])
+
+
+def _chi_of_another_team(tmp_path):
+    push = get_agent_layout(make_marl_env("simple_push_v3"))
+    LearnedAdversary(push, make_adversary_network(push, [8]), 1.0, [8]).save(tmp_path / "chi.zip")
+    MADDPG(
+        "MlpPolicy",
+        make_marl_env(SPREAD),
+        train_perturbation={"name": "learned_adversary", "path": str(tmp_path / "chi.zip")},
+    )
+
+
 # (input, call, expected message): every call must raise ValueError with a one-line message matching it.
 BAD_INPUTS = [
     ("unknown env id", lambda _: make_marl_env("simple_sprad_v3"), "simple_sprad_v3"),
@@ -147,6 +183,19 @@ BAD_INPUTS = [
     ("checkpoint of another algorithm", _other_algorithm, "saved by MADDPG, not RMARL"),
     ("checkpoint of another scenario", _other_scenario, "differs from the checkpoint"),
     ("corrupt checkpoint", _corrupt_checkpoint, "is not a zip file"),
+    ("chi* of another team to train under", _chi_of_another_team, "was trained for another team"),
+    ("missing run state (zoo train --resume)", _missing_run_state, "run state folder '.*' does not exist"),
+    ("corrupt run state", _corrupt_run_state, "run_state.json' is not valid JSON"),
+    (
+        "reproduce budget that is not a number",
+        lambda tmp_path: _reproduce_arguments(tmp_path / "other", "--budget", "lots"),
+        "--budget must be paper, zoo or a positive number of steps, got 'lots'",
+    ),
+    (
+        "reproduce into a grid folder made with other settings",
+        lambda tmp_path: _reproduce_arguments(tmp_path, "--test-episodes", "5"),
+        r"holds a grid made with other settings \(test_episodes: 2000 -> 5\)",
+    ),
     (
         "competitive scenario for MAPPO",
         lambda _: MAPPO("MlpPolicy", make_marl_env("simple_push_v3")),
