@@ -28,6 +28,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-n", "--n-episodes", type=int, default=100)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--output", default="", help="write <output>.md/.csv/.json")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _progress_bar(total: int, enabled: bool):
+    if not enabled:
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:  # optional extra
+        return None
+    return tqdm(total=total, desc="evaluate", unit="cell")
 
 
 def resolve_model(spec: str, folder: str, env_id: str) -> tuple[str, Any, dict[str, Any]]:
@@ -52,12 +63,20 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     env_id = check_env_id(args.env)
     attacks = {attack_label(spec, args.radius): attack_config(spec, args.radius) for spec in args.attacks}
     matrix: dict[str, Any] = {"env_id": env_id, "n_episodes": args.n_episodes, "seed": args.seed, "rows": []}
+    progress = _progress_bar(len(args.models) * len(attacks), enabled=not args.no_progress)
     for spec in args.models:
         label, model, config = resolve_model(spec, args.folder, env_id)
-        report = evaluate_robustness(
-            model, env_id, attacks, n_episodes=args.n_episodes, seed=args.seed, env_kwargs=config.get("env_kwargs")
-        )
-        matrix["rows"].append({"model": label, "results": report.to_dict()["results"]})
+        results = []
+        for name, attack in attacks.items():  # one cell at a time, for the progress bar; same seeds as all at once
+            report = evaluate_robustness(
+                model, env_id, {name: attack}, args.n_episodes, args.seed, env_kwargs=config.get("env_kwargs")
+            )
+            results += report.to_dict()["results"]
+            if progress is not None:
+                progress.update(1)
+        matrix["rows"].append({"model": label, "results": results})
+    if progress is not None:
+        progress.close()
     markdown = to_markdown(matrix)
     print(markdown)
     if args.output:
