@@ -69,11 +69,20 @@ def gda_step_flops(model: RMARL, batch_size: int) -> dict[str, float]:
     return gflop
 
 
-def make_model(n_agents: int, backend: str, device: str, seed: int = 0) -> RMARL:
+def make_model(n_agents: int, backend: str, device: str, seed: int = 0, **policy_kwargs) -> RMARL:
+    """An RMARL model on simple_spread with ``n_agents`` agents that never updates by itself."""
     from sb3_rmarl.wrappers import make_marl_env
 
     env = make_marl_env("simple_spread_v3", seed=seed, env_kwargs={"N": n_agents})
-    return RMARL("MlpPolicy", env, seed=seed, gda_backend=backend, device=device, learning_starts=10**9)
+    return RMARL(
+        "MlpPolicy",
+        env,
+        seed=seed,
+        gda_backend=backend,
+        device=device,
+        learning_starts=10**9,
+        policy_kwargs=policy_kwargs or None,
+    )
 
 
 def fill_buffer(model: RMARL, steps: int) -> None:
@@ -153,8 +162,12 @@ def main() -> None:
     meta = common.setup(args)
     peak_before = common.gemm_peak_gflops(args.device)
     models = {backend: make_model(args.agents, backend, args.device) for backend in ("fused", "autograd")}
+    # PyTorch's fused Adam kernel (an optimizer_kwargs option, not the default: its updates differ from
+    # the reference Adam in the last float bits)
+    models["fused, Adam(fused=True)"] = make_model(args.agents, "fused", args.device, optimizer_kwargs={"fused": True})
     fill_buffer(models["fused"], 3_000)
-    models["autograd"].replay_buffer = models["fused"].replay_buffer
+    for model in models.values():
+        model.replay_buffer = models["fused"].replay_buffer
     th.manual_seed(0)
     np.random.seed(0)
     runners = {backend: gda_step_runner(model, args.batch_size) for backend, model in models.items()}

@@ -5,6 +5,8 @@ padded heterogeneous teams, both GDA modes); whole updates are compared end to e
 configurations fall back to the reference.
 """
 
+import copy
+
 import numpy as np
 import pytest
 import torch as th
@@ -150,3 +152,24 @@ def test_unsupported_policies_fall_back_to_autograd():
     with pytest.raises(ValueError, match="Unknown gda_backend"):
         RMARL("MlpPolicy", make_marl_env("simple_spread_v3"), gda_backend="jit")
     assert RMARL("MlpPolicy", make_marl_env("simple_spread_v3"), gda_backend="autograd")._fused_gda_step() is None
+
+
+def test_default_adam_is_foreach_and_updates_bitwise_like_the_per_tensor_loop():
+    model = RMARL("MlpPolicy", make_marl_env("simple_spread_v3"), seed=0)
+    for module in (model.actor, model.critic, model.adversary):
+        assert module.optimizer.defaults["foreach"] is True
+    reference = copy.deepcopy(model.actor)
+    reference.optimizer = th.optim.Adam(reference.parameters(), lr=1e-2, foreach=False)
+    generator = th.Generator().manual_seed(0)
+    for _ in range(5):
+        for param, twin in zip(model.actor.parameters(), reference.parameters()):
+            param.grad = th.randn(param.shape, generator=generator)
+            twin.grad = param.grad.clone()
+        model.actor.optimizer.step()
+        reference.optimizer.step()
+    for param, twin in zip(model.actor.parameters(), reference.parameters()):
+        assert th.equal(param, twin)
+    fused_adam = RMARL(
+        "MlpPolicy", make_marl_env("simple_spread_v3"), policy_kwargs={"optimizer_kwargs": {"fused": True}}
+    )
+    assert fused_adam.adversary.optimizer.defaults["fused"] is True

@@ -18,8 +18,15 @@ from sb3_rmarl.common.batched import BatchedMLP, activation_name, get_activation
 from sb3_rmarl.common.layout import AgentLayout
 
 # Adam's multi-tensor loop: bitwise the same updates as the per-tensor default, fewer dispatches
-# (about 15% faster per step on CPU for these small networks). ``optimizer_kwargs`` override it.
+# (about 15% faster per step on CPU for these small networks).
 ADAM_DEFAULTS: dict[str, Any] = {"foreach": True}
+
+
+def adam_kwargs(optimizer_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """Adam's keyword arguments: ``optimizer_kwargs`` over :data:`ADAM_DEFAULTS` (``fused=True`` replaces foreach)."""
+    if optimizer_kwargs.get("fused"):
+        return dict(optimizer_kwargs)
+    return {**ADAM_DEFAULTS, **optimizer_kwargs}
 
 
 class CriticContext(NamedTuple):
@@ -109,9 +116,9 @@ class MADDPGPolicy(BasePolicy):
         self.critic_target = copy.deepcopy(self.critic)
         for target in (self.actor_target, self.critic_target):
             target.requires_grad_(False)
-        adam_kwargs = {**ADAM_DEFAULTS, **self.optimizer_kwargs}
-        self.actor.optimizer = th.optim.Adam(self.actor.parameters(), lr=lr_schedule(1), **adam_kwargs)
-        self.critic.optimizer = th.optim.Adam(self.critic.parameters(), lr=lr_schedule(1), **adam_kwargs)
+        kwargs = adam_kwargs(self.optimizer_kwargs)
+        self.actor.optimizer = th.optim.Adam(self.actor.parameters(), lr=lr_schedule(1), **kwargs)
+        self.critic.optimizer = th.optim.Adam(self.critic.parameters(), lr=lr_schedule(1), **kwargs)
 
     # ----- actors ------------------------------------------------------------------------------
     def actor_output(self, obs: th.Tensor, target: bool = False) -> th.Tensor:

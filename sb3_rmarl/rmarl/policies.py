@@ -8,7 +8,7 @@ from typing import Any
 
 import torch as th
 
-from sb3_rmarl.maddpg.policies import ADAM_DEFAULTS, MADDPGPolicy
+from sb3_rmarl.maddpg.policies import MADDPGPolicy, adam_kwargs
 from sb3_rmarl.perturbations import LearnedAdversary, make_adversary_network, sample_truncated_normal
 
 
@@ -56,8 +56,8 @@ class RMARLPolicy(MADDPGPolicy):
         self.adversary = make_adversary_network(self.layout, self.adversary_net_arch, "relu")
         self.adversary_target = copy.deepcopy(self.adversary).requires_grad_(False)
         learning_rate = self.adversary_learning_rate or lr_schedule(1)
-        adam_kwargs = {**ADAM_DEFAULTS, **self.optimizer_kwargs}
-        self.adversary.optimizer = th.optim.Adam(self.adversary.parameters(), lr=learning_rate, **adam_kwargs)
+        kwargs = adam_kwargs(self.optimizer_kwargs)
+        self.adversary.optimizer = th.optim.Adam(self.adversary.parameters(), lr=learning_rate, **kwargs)
 
     def perturbation_direction(self, obs: th.Tensor, target: bool = False) -> th.Tensor:
         """``tanh(P(o))`` (plus training noise), each entry in ``[-1, 1]``: ``[batch, n_agents, obs]``."""
