@@ -173,3 +173,15 @@ def test_default_adam_is_foreach_and_updates_bitwise_like_the_per_tensor_loop():
         "MlpPolicy", make_marl_env("simple_spread_v3"), policy_kwargs={"optimizer_kwargs": {"fused": True}}
     )
     assert fused_adam.adversary.optimizer.defaults["fused"] is True
+
+
+def test_batched_mlp_without_graph_equals_the_module_path():
+    """Rollouts (grad disabled) take a lean loop over the layers: the same outputs, bit for bit."""
+    model = RMARL("MlpPolicy", make_marl_env("simple_speaker_listener_v4"), seed=0)
+    for network in (model.actor, model.critic, model.adversary):
+        x = th.randn(network.n_agents, 7, network.net[0].in_features)
+        kept = x.clone()
+        with th.no_grad():
+            lean = network(x)
+        assert th.equal(x, kept)  # the input is never modified in place
+        assert th.equal(lean, network(x).detach())
