@@ -100,13 +100,7 @@ def gda_step_runner(model: RMARL, batch_size: int):
     if fused is None:
         return lambda: model._simultaneous_gda_step(batch, context)
     fused.prepare(batch.observations, context)
-
-    def fused_step() -> None:
-        fused.step(actor_grads=True, adversary_grads=True, regularize=True)
-        model._optimizer_step(model.actor)
-        model._optimizer_step(model.adversary)
-
-    return fused_step
+    return lambda: model._fused_gda_iteration(fused)
 
 
 def compiled_gda_step_runner(model: RMARL, batch_size: int):

@@ -12,6 +12,7 @@ import pytest
 import torch as th
 
 from sb3_rmarl import RMARL
+from sb3_rmarl.common.batched import clip_flat_grad_norm_per_agent, clip_grad_norm_per_agent
 from sb3_rmarl.rmarl.fused_gda import FusedGDAStep, fused_gda_unsupported
 from sb3_rmarl.wrappers import make_marl_env
 
@@ -103,6 +104,7 @@ def test_alternating_half_steps_equal_autograd():
         th.testing.assert_close(grad, expected_actor[name], **TOLERANCE, msg=name)
 
     th.manual_seed(2)
+    model.actor.optimizer.zero_grad(set_to_none=True)
     model.adversary.optimizer.zero_grad(set_to_none=True)
     adversary_q, _ = model._gda_forward(batch, context, regularize=False)
     adversary_q.sum().backward()
@@ -185,3 +187,25 @@ def test_batched_mlp_without_graph_equals_the_module_path():
             lean = network(x)
         assert th.equal(x, kept)  # the input is never modified in place
         assert th.equal(lean, network(x).detach())
+
+
+def test_flat_gradient_clipping_equals_per_parameter_clipping():
+    model = RMARL("MlpPolicy", make_marl_env("simple_speaker_listener_v4"), seed=0)
+    fused = FusedGDAStep(model.policy, model.actor_regularization)
+    batch = type("Batch", (), {})()
+    batch.observations = th.randn(32, model.layout.n_agents, model.layout.max_obs_dim)
+    batch.actions = th.rand(32, model.layout.n_agents, model.layout.max_act_dim)
+    fused.prepare(batch.observations, model._gda_context(batch))
+    fused.step(actor_grads=True, adversary_grads=True, regularize=True)
+    for module, flat in ((model.actor, fused.actor_flat_grad), (model.adversary, fused.adversary_flat_grad)):
+        flat.copy_(th.randn_like(flat))  # every agent far above the clip norm
+        reference = [param.grad.clone() for param in module.parameters()]
+        twins = [th.nn.Parameter(param.detach().clone()) for param in module.parameters()]
+        for twin, grad in zip(twins, reference):
+            twin.grad = grad
+        expected_norms = clip_grad_norm_per_agent(twins, 0.5, model.layout.n_agents)
+        norms = clip_flat_grad_norm_per_agent(flat, 0.5)
+        th.testing.assert_close(norms, expected_norms, rtol=1e-5, atol=0)
+        assert (norms > 0.5).all()
+        for param, twin in zip(module.parameters(), twins):
+            th.testing.assert_close(param.grad, twin.grad, rtol=1e-5, atol=1e-9)

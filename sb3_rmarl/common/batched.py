@@ -173,3 +173,18 @@ def clip_grad_norm_per_agent(parameters: Iterable[nn.Parameter], max_norm: float
     for param in parameters:
         param.grad.mul_(scale.to(param.grad.device).view(n_agents, *([1] * (param.grad.dim() - 1))))
     return norms
+
+
+def clip_flat_grad_norm_per_agent(flat_grad: th.Tensor, max_norm: float) -> th.Tensor:
+    """:func:`clip_grad_norm_per_agent` for gradients kept in one ``[n_agents, parameters per agent]`` buffer.
+
+    One norm and one scaling over the buffer instead of a few operations per parameter: the same
+    result as clipping each agent's parameters (up to the summation order of the squares).
+
+    :param flat_grad: every gradient of a module, row ``i`` holding agent ``i``'s (modified in place).
+    :return: the per-agent gradient norms before clipping.
+    """
+    norms = th.linalg.vector_norm(flat_grad, dim=1)
+    scale = (max_norm / (norms + 1e-6)).clamp(max=1.0)
+    flat_grad.mul_(scale[:, None])
+    return norms

@@ -132,8 +132,18 @@ class _MLPBuffers:
         self.deltas = [th.empty(n_agents, batch_size, size, device=device) for size in sizes[1:]]
         self.second_deltas = [th.empty(n_agents, batch_size, size, device=device) for size in sizes[1:]]
         self.input_grad = th.empty(n_agents, batch_size, input_size, device=device)
-        self.weight_grads = [th.empty_like(layer.weight) for layer in self.linears]
-        self.bias_grads = [th.empty_like(layer.bias) for layer in self.linears]
+        # every parameter's gradient is a view into one [n_agents, parameters per agent] buffer, so that
+        # the per-agent gradient norms and the clipping are one operation each (clip_flat_grad_norm_per_agent)
+        sizes_per_agent = [size for layer in self.linears for size in (layer.weight[0].numel(), layer.bias[0].numel())]
+        self.flat_grad = th.empty(n_agents, sum(sizes_per_agent), device=device)
+        views = [
+            chunk.view(n_agents, *param.shape[1:])
+            for chunk, param in zip(
+                self.flat_grad.split(sizes_per_agent, dim=1),
+                [param for layer in self.linears for param in (layer.weight, layer.bias)],
+            )
+        ]
+        self.weight_grads, self.bias_grads = views[0::2], views[1::2]
 
     def forward(self) -> th.Tensor:
         """Run the network on ``inputs[0]`` (already filled and masked); return the last pre-activation."""
@@ -174,7 +184,8 @@ class FusedGDAStep:
 
     :meth:`prepare` takes the minibatch and critic context once per update; each :meth:`step` then
     runs one forward and backward and writes the requested gradients into the parameters' ``.grad``
-    (the optimiser step, with its per-agent clipping, stays the caller's).
+    (the optimiser step, with its per-agent clipping, stays the caller's). The gradients of the actor
+    and of the adversary are views into :attr:`actor_flat_grad` / :attr:`adversary_flat_grad`.
 
     :param policy: the RMARL policy (its current weights are read at every step).
     :param actor_regularization: ``c``, the weight of the logit regulariser in the actor loss.
@@ -187,6 +198,16 @@ class FusedGDAStep:
         self.policy = policy
         self.actor_regularization = float(actor_regularization)
         self._batch_size: int | None = None
+
+    @property
+    def actor_flat_grad(self) -> th.Tensor:
+        """``[n_agents, actor parameters per agent]``: every actor gradient of the last step, one buffer."""
+        return self.actor_buffers.flat_grad
+
+    @property
+    def adversary_flat_grad(self) -> th.Tensor:
+        """``[n_agents, adversary parameters per agent]``: every adversary gradient of the last step."""
+        return self.adversary_buffers.flat_grad
 
     def _allocate(self, batch_size: int, device: th.device) -> None:
         policy = self.policy

@@ -10,6 +10,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.utils import polyak_update
 
 from sb3_rmarl.common.action_heads import logit_regularizer
+from sb3_rmarl.common.batched import clip_flat_grad_norm_per_agent
 from sb3_rmarl.common.buffers import MultiAgentReplayBufferSamples
 from sb3_rmarl.maddpg.maddpg import MADDPG
 from sb3_rmarl.maddpg.policies import CriticContext
@@ -206,24 +207,34 @@ class RMARL(MADDPG):
             self._fused_gda = FusedGDAStep(self.policy, self.actor_regularization)
         return self._fused_gda
 
+    def _fused_gda_iteration(self, fused: FusedGDAStep) -> tuple[th.Tensor, th.Tensor]:
+        """One GDA step of ``gda_mode`` with :class:`FusedGDAStep` (prepared); mean Q^i and actor losses.
+
+        The optimiser steps are :meth:`_optimizer_step`'s (per-agent clipping, then Adam), the clipping
+        done on the step's one gradient buffer per module.
+        """
+        simultaneous = self.gda_mode == "simultaneous"
+        mean_q, _, actor_loss = fused.step(actor_grads=True, adversary_grads=simultaneous, regularize=True)
+        self._check_finite("GDA actor loss", actor_loss)
+        clip_flat_grad_norm_per_agent(fused.actor_flat_grad, self.max_grad_norm)
+        self.actor.optimizer.step()
+        if not simultaneous:  # the authors' order: the adversary against the refreshed actor
+            adversary_q, _, _ = fused.step(actor_grads=False, adversary_grads=True, regularize=False)
+            self._check_finite("GDA adversary loss", adversary_q)
+        clip_flat_grad_norm_per_agent(fused.adversary_flat_grad, self.max_grad_norm)
+        self.adversary.optimizer.step()
+        return mean_q, actor_loss
+
     def _fused_policy_update(self, fused: FusedGDAStep, batch: MultiAgentReplayBufferSamples) -> dict[str, th.Tensor]:
         """:meth:`_policy_update` with :class:`FusedGDAStep`: the same steps, gradients written out by hand."""
         fused.prepare(batch.observations, self._gda_context(batch))
         first_q = None
         for _ in range(self.gda_steps):
-            if self.gda_mode == "simultaneous":
-                mean_q, _, actor_loss = fused.step(actor_grads=True, adversary_grads=True, regularize=True)
-                self._check_finite("GDA actor loss", actor_loss)
-                self._optimizer_step(self.actor)
-                self._optimizer_step(self.adversary)
-            else:
-                mean_q, _, actor_loss = fused.step(actor_grads=True, adversary_grads=False, regularize=True)
-                self._check_finite("GDA actor loss", actor_loss)
-                self._optimizer_step(self.actor)
-                adversary_q, _, _ = fused.step(actor_grads=False, adversary_grads=True, regularize=False)
-                self._check_finite("GDA adversary loss", adversary_q)
-                self._optimizer_step(self.adversary)
+            mean_q, actor_loss = self._fused_gda_iteration(fused)
             first_q = mean_q if first_q is None else first_q
+        # the gradients are views of the fused step's buffers: none of them outlives the update
+        self.actor.optimizer.zero_grad(set_to_none=True)
+        self.adversary.optimizer.zero_grad(set_to_none=True)
         return {"actor_loss": actor_loss, "q_value": mean_q, "q_value_first_gda_step": first_q}
 
     def _policy_update(self, batch: MultiAgentReplayBufferSamples) -> dict[str, th.Tensor]:
