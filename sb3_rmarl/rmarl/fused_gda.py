@@ -108,12 +108,13 @@ def _linear_(out: th.Tensor, x: th.Tensor, weight: th.Tensor, offset: th.Tensor,
         _activate_(out, kind)
 
 
-def _activation_backward_(delta: th.Tensor, activated: th.Tensor, kind: str) -> None:
-    """``delta *= f'(pre-activation)``, with f' written through the activation's output (in place)."""
+def _activation_backward_(delta: th.Tensor, activated: th.Tensor, kind: str, out: th.Tensor | None = None) -> None:
+    """``out = delta * f'(pre-activation)`` (``out=None``: in place), f' written through the activation's output."""
+    out = delta if out is None else out
     if kind == "relu":
-        th.ops.aten.threshold_backward.grad_input(delta, activated, 0.0, grad_input=delta)
+        th.ops.aten.threshold_backward.grad_input(delta, activated, 0.0, grad_input=out)
     else:
-        th.ops.aten.tanh_backward.grad_input(delta, activated, grad_input=delta)
+        th.ops.aten.tanh_backward.grad_input(delta, activated, grad_input=out)
 
 
 class _MLPBuffers:
@@ -247,14 +248,17 @@ class FusedGDAStep:
         th.tanh(adversary_out, out=self.direction)
         actor_input = self.actor_buffers.inputs[0]
         # rho = o + d * tanh(P(o)) * mask, then the actor's own input mask: (rho * mask)
-        _mask_(actor_input.copy_(self.direction), self.actor_mask)
-        _mask_(actor_input.mul_(policy.perturbation_radius).add_(self.observations), self.actor_mask)
+        if self.actor_mask is None:
+            th.add(self.observations, self.direction, alpha=policy.perturbation_radius, out=actor_input)
+        else:
+            th.mul(self.direction, self.actor_mask, out=actor_input)
+            actor_input.mul_(policy.perturbation_radius).add_(self.observations).mul_(self.actor_mask)
         raw = self.actor_buffers.forward()
-        self._action_head_forward(raw)
+        actions = self._action_head_forward(raw)
         critic = self.critic_buffers
-        _mask_(self.own.copy_(self.actions), self.act_mask)
+        own = actions if self.act_mask is None else th.mul(actions, self.act_mask, out=self.own)
         # the critic's first layer: context (x, a^-i) + own action rows; then the rest of the critic
-        _linear_(critic.inputs[1], self.own, self.context.own_weight, self.context.hidden, critic.kinds[0])
+        _linear_(critic.inputs[1], own, self.context.own_weight, self.context.hidden, critic.kinds[0])
         for depth in range(1, len(critic.linears)):
             layer, last = critic.linears[depth], depth == len(critic.linears) - 1
             out = critic.output if last else critic.inputs[depth + 1]
@@ -264,7 +268,8 @@ class FusedGDAStep:
         regularizer = masked_raw.square().sum(dim=(1, 2)) / (policy.act_mask.sum(dim=1) * raw.shape[1])
         return mean_q, regularizer
 
-    def _action_head_forward(self, raw: th.Tensor) -> None:
+    def _action_head_forward(self, raw: th.Tensor) -> th.Tensor:
+        """The critic-side actions from the actor's raw output (the soft sample is kept for the backward)."""
         policy = self.policy
         if policy.action_head == "gumbel_softmax":
             # gumbel_softmax_sample: the same draw and formula (masked entries get a huge negative
@@ -276,13 +281,12 @@ class FusedGDAStep:
             _softmax_(self.soft)
             if policy.discrete:  # straight-through: the value of the hard one-hot, the gradient of soft
                 one_hot = th.nn.functional.one_hot(self.soft.argmax(dim=-1), raw.shape[-1]).to(raw.dtype)
-                th.add(one_hot - self.soft, self.soft, out=self.actions)
-            else:
-                self.actions.copy_(self.soft)
+                return th.add(one_hot - self.soft, self.soft, out=self.actions)
+            return self.soft
         else:
             low, high = policy.action_low[:, None, :], policy.action_high[:, None, :]
             th.tanh(raw, out=self.soft)  # kept for the backward: 1 - tanh^2
-            _mask_(th.add(self.soft, 1.0, out=self.actions).mul_(0.5).mul_(high - low).add_(low), self.act_mask)
+            return _mask_(th.add(self.soft, 1.0, out=self.actions).mul_(0.5).mul_(high - low).add_(low), self.act_mask)
 
     # ----- backward --------------------------------------------------------------------------------
     def _action_head_backward(self, raw: th.Tensor) -> None:
@@ -308,8 +312,7 @@ class FusedGDAStep:
         # is the weight row times 1/batch for every sample (the product a K=1 bmm would form)
         previous = deltas[last - 1]
         top_rows = critic.linears[last].weight.transpose(1, 2) * (1.0 / critic.output.shape[1])
-        previous.copy_(top_rows.expand_as(previous))
-        _activation_backward_(previous, critic.inputs[last], critic.kinds[last - 1])
+        _activation_backward_(top_rows.expand_as(previous), critic.inputs[last], critic.kinds[last - 1], out=previous)
         delta = previous
         for depth in range(last - 1, 0, -1):
             previous = deltas[depth - 1]
