@@ -99,7 +99,7 @@ def _linear_(out: th.Tensor, x: th.Tensor, weight: th.Tensor, offset: th.Tensor,
     ReLU's pass (``_add_relu_``): ``baddbmm`` would first copy the broadcast offset into ``out`` and
     then read it back, two more passes over a tensor too big for the cache.
     """
-    if kind == "relu":
+    if kind == "relu" and out.device.type == "cpu":  # _add_relu_ is a CPU kernel
         th.bmm(x, weight, out=out)
         th._add_relu_(out, offset)
         return
