@@ -1,10 +1,11 @@
 """One descent-ascent step of RMARL with a hand-derived backward pass, in preallocated buffers.
 
-The reference step (:meth:`RMARL._gda_forward` and autograd) spends most of its time outside the
-matrix products: a second actor forward for the regulariser (its branch detaches the perturbation),
-fresh allocations for every activation and gradient (a 3 x 1024 x 64 float tensor is 768 KiB, so
-every new one lands in cold memory), weight gradients of the frozen critics' graph bookkeeping and
-layout copies of transposed views. This module computes exactly the same losses and gradients:
+The reference step (:meth:`RMARL._gda_forward` and autograd) does more than the maths needs: a
+second actor forward (and its backward) for the regulariser, whose branch detaches the perturbation;
+a copy of the broadcast bias into every ``baddbmm`` output and a separate pass for each ReLU (at
+batch 1024 an activation of 3 agents x 64 units is 768 KiB, so each pass goes to memory); the slow
+``th.softmax`` over 5 entries; fresh allocations and the autograd graph at every step. This module
+computes the same losses and gradients with one pass where the reference makes several:
 
 - forward: adversary P^i -> rho^i(o^i) = o^i + d * tanh(P^i(o^i)) -> actor pi^i -> action head ->
   the frozen critics from the per-minibatch context (:meth:`MADDPGPolicy.own_action_context`);
@@ -13,8 +14,8 @@ layout copies of transposed views. This module computes exactly the same losses 
   detached regulariser branch and the gradient reversal give in the reference). Both gradients come
   from ONE actor forward: the backward runs two delta chains through the actor (the total one for
   the actor's weights, the Q one down to its input for the adversary), by linearity of backprop;
-- every tensor lives in a buffer allocated once per batch size and reused by all GDA steps, so the
-  working set stays in cache.
+- every tensor lives in a buffer allocated once per batch size and reused by all GDA steps; the
+  gradients of a module share one buffer, so that per-agent clipping is one norm and one scaling.
 
 The Gumbel noise is drawn with the same call, shape and memory order as the reference
 (:func:`~sb3_rmarl.common.action_heads.gumbel_softmax_sample`), so both paths consume the random
@@ -120,7 +121,14 @@ def _activation_backward_(delta: th.Tensor, activated: th.Tensor, kind: str, out
 class _MLPBuffers:
     """Activations and deltas of one batched MLP at one batch size (layer inputs kept for the backward)."""
 
-    def __init__(self, network: BatchedMLP, batch_size: int, device: th.device, with_input: bool = True):
+    def __init__(
+        self,
+        network: BatchedMLP,
+        batch_size: int,
+        device: th.device,
+        with_input: bool = True,
+        two_delta_chains: bool = False,
+    ):
         self.linears = [module for module in network.net if isinstance(module, BatchedLinear)]
         self.kinds = _activation_kinds(network) or []
         n_agents = self.linears[0].n_agents
@@ -131,7 +139,8 @@ class _MLPBuffers:
         self.inputs = [th.empty(n_agents, batch_size, size, device=device) for size in [input_size, *sizes[1:-1]]]
         self.output = th.empty(n_agents, batch_size, sizes[-1], device=device)
         self.deltas = [th.empty(n_agents, batch_size, size, device=device) for size in sizes[1:]]
-        self.second_deltas = [th.empty(n_agents, batch_size, size, device=device) for size in sizes[1:]]
+        # the actor backpropagates two losses (its own, and the adversary's Q) through the same forward
+        self.second_deltas = [th.empty_like(delta) for delta in self.deltas] if two_delta_chains else []
         self.input_grad = th.empty(n_agents, batch_size, input_size, device=device)
         # every parameter's gradient is a view into one [n_agents, parameters per agent] buffer, so that
         # the per-agent gradient norms and the clipping are one operation each (clip_flat_grad_norm_per_agent)
@@ -213,7 +222,7 @@ class FusedGDAStep:
     def _allocate(self, batch_size: int, device: th.device) -> None:
         policy = self.policy
         self.adversary_buffers = _MLPBuffers(policy.adversary, batch_size, device)
-        self.actor_buffers = _MLPBuffers(policy.actor, batch_size, device)
+        self.actor_buffers = _MLPBuffers(policy.actor, batch_size, device, two_delta_chains=True)
         self.critic_buffers = _MLPBuffers(policy.critic, batch_size, device, with_input=False)
         n_agents, act_dim = policy.layout.n_agents, policy.layout.max_act_dim
         self.direction = th.empty(n_agents, batch_size, policy.layout.max_obs_dim, device=device)
