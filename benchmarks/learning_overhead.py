@@ -10,8 +10,9 @@ collected (SB3's ``train_freq`` counts vec-env steps: ``train_freq = 100 / n_env
 - learning overhead (B1): the wall time of ``learn(steps)`` of MADDPG and of RMARL (20 GDA steps)
   with one env, divided by the wall time of stepping the same env (same wrappers, Monitor included)
   the same number of frames with random actions;
-- vectorised envs: MADDPG and random actions with ``n_envs`` envs (``SubprocVecEnv`` for
-  ``n_envs > 1``: one process per env), frames per second;
+- vectorised envs: MADDPG and random actions with ``n_envs`` envs, both as ``SubprocVecEnv`` (one
+  process per env) and as ``DummyVecEnv`` (stepped in turn in this process; the policy runs once per
+  vec-env step for all envs), frames per second;
 - ``--benchmarl``: BenchMARL's MADDPG on VMAS simple_spread with 10 envs, same budget, run now from its
   own venv (``make benchmarl-venv``; ``benchmarks/peers_benchmarl.py``, whose own results file is left
   as it was), for the issue's target (MADDPG frames/s >= 1.5 x BenchMARL's).
@@ -40,14 +41,16 @@ BENCHMARL_PYTHON = ROOT / ".venv-benchmarl" / "bin" / "python"
 UPDATE_EVERY = 100  # frames per update (the paper's ratio)
 
 
-def _env(n_envs: int):
-    vec_env_cls = DummyVecEnv if n_envs == 1 else SubprocVecEnv
-    return make_marl_env("simple_spread_v3", n_envs=n_envs, seed=0, vec_env_cls=vec_env_cls)
+VEC_ENVS = {"dummy": DummyVecEnv, "subproc": SubprocVecEnv}
 
 
-def time_random(steps: int, n_envs: int) -> float:
+def _env(n_envs: int, vec_env: str):
+    return make_marl_env("simple_spread_v3", n_envs=n_envs, seed=0, vec_env_cls=VEC_ENVS[vec_env])
+
+
+def time_random(steps: int, n_envs: int, vec_env: str) -> float:
     """Seconds to step ``steps`` frames with random joint actions (``steps / n_envs`` vec-env steps)."""
-    env = _env(n_envs)
+    env = _env(n_envs, vec_env)
     env.action_space.seed(0)
     env.reset()
     actions = [np.stack([env.action_space.sample() for _ in range(n_envs)]) for _ in range(steps // n_envs)]
@@ -59,11 +62,13 @@ def time_random(steps: int, n_envs: int) -> float:
     return seconds
 
 
-def time_learn(algo, steps: int, learning_starts: int, n_envs: int, device: str) -> tuple[float, int, int]:
+def time_learn(
+    algo, steps: int, learning_starts: int, n_envs: int, vec_env: str, device: str
+) -> tuple[float, int, int]:
     """Seconds of ``learn(steps)``, frames collected and updates done."""
     if UPDATE_EVERY % n_envs:
         raise ValueError(f"n_envs must divide {UPDATE_EVERY} to keep one update per {UPDATE_EVERY} frames")
-    env = _env(n_envs)
+    env = _env(n_envs, vec_env)
     model = algo(
         "MlpPolicy",
         env,
@@ -117,11 +122,12 @@ def main() -> None:
     steps, warm_up = args.steps, args.learning_starts
     rows = []
 
-    def add(contestant: str, n_envs: int, seconds: float, frames: int, updates: int | None) -> None:
+    def add(contestant: str, n_envs: int, vec_env: str, seconds: float, frames: int, updates: int | None) -> None:
         rows.append(
             {
                 "contestant": contestant,
                 "n_envs": n_envs,
+                "vec_env": vec_env,
                 "seconds": seconds,
                 "frames": frames,
                 "updates": updates,
@@ -131,33 +137,37 @@ def main() -> None:
 
     random_seconds = {}
     for n_envs in args.n_envs:
-        random_seconds[n_envs] = time_random(steps, n_envs)
-        add("random actions", n_envs, random_seconds[n_envs], steps // n_envs * n_envs, 0)
-        add("MADDPG", n_envs, *time_learn(MADDPG, steps, warm_up, n_envs, args.device))
-        if n_envs == 1:
-            add("RMARL (20 GDA steps)", n_envs, *time_learn(RMARL, steps, warm_up, n_envs, args.device))
+        for vec_env in ("dummy",) if n_envs == 1 else ("subproc", "dummy"):
+            seconds = random_seconds[n_envs, vec_env] = time_random(steps, n_envs, vec_env)
+            add("random actions", n_envs, vec_env, seconds, steps // n_envs * n_envs, 0)
+            add("MADDPG", n_envs, vec_env, *time_learn(MADDPG, steps, warm_up, n_envs, vec_env, args.device))
+            if n_envs == 1:
+                rmarl = time_learn(RMARL, steps, warm_up, n_envs, vec_env, args.device)
+                add("RMARL (20 GDA steps)", n_envs, vec_env, *rmarl)
     for row in rows:
-        row["x_random_time"] = row["seconds"] / random_seconds[row["n_envs"]] * (steps / row["frames"])
+        random_time = random_seconds[row["n_envs"], row["vec_env"]]
+        row["x_random_time"] = row["seconds"] / random_time * (steps / row["frames"])
     benchmarl = benchmarl_row(steps, warm_up) if args.benchmarl else None
     best_maddpg = max(row["frames_per_s"] for row in rows if row["contestant"] == "MADDPG")
     meta = common.finish(meta)
     table = [
         f"simple_spread, 3 agents, {steps} frames per contestant, one update of batch 1024 every {UPDATE_EVERY} "
-        f"frames after {warm_up}; SubprocVecEnv for n_envs > 1",
+        f"frames after {warm_up}; vec env: subproc = SubprocVecEnv (one process per env), dummy = DummyVecEnv",
         "",
-        "| contestant | n_envs | frames/s | wall s | updates | time / random-action time (same n_envs) |",
-        "|---|---|---|---|---|---|",
+        "| contestant | n_envs | vec env | frames/s | wall s | updates | time / random-action time (same envs) |",
+        "|---|---|---|---|---|---|---|",
     ]
     table += [
-        f"| {r['contestant']} | {r['n_envs']} | {r['frames_per_s']:.0f} | {r['seconds']:.1f} | {r['updates']} | "
-        f"{r['x_random_time']:.2f} |"
+        f"| {r['contestant']} | {r['n_envs']} | {r['vec_env']} | {r['frames_per_s']:.0f} | {r['seconds']:.1f} | "
+        f"{r['updates']} | {r['x_random_time']:.2f} |"
         for r in rows
     ]
     data: dict = {"steps": steps, "learning_starts": warm_up, "rows": rows, "benchmarl": benchmarl}
     if benchmarl is not None:
         data["best_maddpg_over_benchmarl"] = best_maddpg / benchmarl["frames_per_s"]
         table += [
-            f"| BenchMARL MADDPG (VMAS) | 10 | {benchmarl['frames_per_s']:.0f} | {benchmarl['seconds']:.1f} | "
+            f"| BenchMARL MADDPG (VMAS) | 10 | VMAS batch | {benchmarl['frames_per_s']:.0f} | "
+            f"{benchmarl['seconds']:.1f} | "
             f"{steps // UPDATE_EVERY - warm_up // UPDATE_EVERY} | - |",
             "",
             f"Best MADDPG frames/s / BenchMARL's (this run): {data['best_maddpg_over_benchmarl']:.2f} (target >= 1.5)",
