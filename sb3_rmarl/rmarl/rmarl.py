@@ -60,7 +60,8 @@ class RMARL(MADDPG):
     :param gda_mode: ``"simultaneous"`` or ``"alternating"``, see above.
     :param gda_backend: how a GDA step computes its gradients, the same maths either way:
         ``"fused"`` (:class:`~sb3_rmarl.rmarl.fused_gda.FusedGDAStep`: a hand-derived backward in
-        preallocated buffers, one actor forward per step, several times faster on CPU),
+        preallocated buffers, one actor forward per step; about 1.6x faster per step on CPU, see
+        ``benchmarks/gda_flops.py``),
         ``"autograd"`` (the reference: :meth:`_gda_forward` and ``backward``), or ``"auto"``
         (default: fused where it supports the policy, else autograd).
     :param adversary_learning_rate: Adam learning rate of the adversaries (default: ``learning_rate``).
