@@ -20,24 +20,22 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
-import signal
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 from sb3_rmarl.common.save_util import atomic_write
 from sb3_rmarl.wrappers import COMPETITIVE_SCENARIOS
+from sb3_rmarl.zoo import grid
 from sb3_rmarl.zoo.config import HYPERPARAMS_DIR, algorithm_class, check_env_id
 
 PAPER_ALGOS = ("rmarl", "maddpg", "m3ddpg", "mappo")
 BASELINE_CONDITIONS = ("clean", "noise", "chi")
 # Table I: 10k training episodes of 25 steps, for every algorithm
 PAPER_BUDGET_STEPS = 250_000
-STOP_FILE = "STOP"
 
 
 @dataclass(frozen=True)
@@ -73,6 +71,14 @@ class Job:
             trained = Job("train", self.env_id, self.algo, self.condition, self.seed)
             return (trained, rmarl) if self.attack == "chi" and trained != rmarl else (trained,)
         return (rmarl,) if self.condition == "chi" else ()
+
+    def result_path(self, output: str | Path) -> Path:
+        if self.kind == "train":
+            return run_dir(output, self) / "train.json"
+        return Path(output) / "tests" / self.env_id / f"{self.run_name}@{self.attack}.json"
+
+    def execute(self, settings: Settings) -> bool:
+        return train_job(self, settings) if self.kind == "train" else test_job(self, settings)
 
 
 @dataclass
@@ -129,50 +135,12 @@ def run_dir(output: str | Path, job: Job) -> Path:
     return Path(output) / "runs" / job.env_id / job.run_name
 
 
-def result_path(output: str | Path, job: Job) -> Path:
-    if job.kind == "train":
-        return run_dir(output, job) / "train.json"
-    return Path(output) / "tests" / job.env_id / f"{job.run_name}@{job.attack}.json"
-
-
 def chi_path(output: str | Path, env_id: str, seed: int) -> Path:
     return run_dir(output, Job("train", env_id, "rmarl", "adversary", seed)) / "chi.zip"
 
 
-def write_json(path: Path, data: dict[str, Any]) -> None:
-    atomic_write(path, (json.dumps(data, indent=1) + "\n").encode())
-
-
-def read_result(output: str | Path, job: Job) -> dict[str, Any] | None:
-    path = result_path(output, job)
-    return json.loads(path.read_text()) if path.is_file() else None
-
-
 # ---------------------------------------------------------------------------------------------
-# Jobs (run inside worker processes: module-level functions of plain arguments)
-
-
-def stop_requested(output: str | Path) -> bool:
-    return (Path(output) / STOP_FILE).exists()
-
-
-def run_job(job_fields: dict[str, Any], settings_fields: dict[str, Any]) -> dict[str, Any]:
-    """Execute one job in this process; returns ``{"key", "status", "seconds"}``.
-
-    ``status`` is ``done`` (its result file is written), ``interrupted`` (a stop was requested; a
-    training saved its run state) or ``failed`` (with ``error``: one line).
-    """
-    import torch as th
-
-    job, settings = Job(**job_fields), Settings(**settings_fields)
-    th.set_num_threads(max(settings.threads, 1))
-    start = time.perf_counter()
-    try:
-        finished = train_job(job, settings) if job.kind == "train" else test_job(job, settings)
-        status = {"status": "done" if finished else "interrupted"}
-    except Exception as error:  # one failed job must not take the grid down; the report names it
-        status = {"status": "failed", "error": f"{type(error).__name__}: {error}".splitlines()[0]}
-    return {"key": job.key, **status, "seconds": time.perf_counter() - start}
+# Jobs (run inside worker processes)
 
 
 def job_hyperparams(job: Job, settings: Settings) -> dict[str, Any]:
@@ -191,29 +159,25 @@ def job_hyperparams(job: Job, settings: Settings) -> dict[str, Any]:
     return hyperparams
 
 
-class _StopWhenRequested:
-    """Builds an SB3 callback that asks the model to stop (at its next collection boundary, where a run
-    state resumes exactly) once the grid's stop file exists."""
-
-    @staticmethod
-    def make(output: str, check_every: int = 250):
-        from stable_baselines3.common.callbacks import BaseCallback
-
-        class StopWhenRequested(BaseCallback):
-            def _on_step(self) -> bool:
-                # a file check every few hundred calls costs nothing next to the env step
-                if self.n_calls % check_every == 0 and stop_requested(output):
-                    self.model.request_stop()
-                return True
-
-        return StopWhenRequested()
-
-
 RUN_STATE_DIR, RECORDER_FILE = "run_state", "episodes_so_far.npz"
 
 
 def train_job(job: Job, settings: Settings) -> bool:
-    """Train one run of the grid into its folder; ``False`` if a stop request ended it early.
+    """Train one run of the grid into its folder; ``False`` if a stop request ended it early."""
+    hyperparams = job_hyperparams(job, settings)
+    summary = train_run(run_dir(settings.output, job), job.algo, job.env_id, job.seed, hyperparams, settings.output)
+    if summary is None:
+        return False
+    grid.write_json(job.result_path(settings.output), {"job": asdict(job), **summary})
+    return True
+
+
+def train_run(
+    folder: Path, algo_name: str, env_id: str, seed: int, hyperparams: dict[str, Any], grid_output: str
+) -> dict[str, Any] | None:
+    """Train ``algo_name`` with ``hyperparams`` into ``folder`` (``model.zip``, RMARL's ``chi.zip``, every
+    training episode's reward in ``episodes.npz``); returns the training summary, or ``None`` when the
+    grid's stop request ended it early.
 
     A stopped run leaves its run state (:func:`~sb3_rmarl.common.resume.save_run_state`) and the
     episodes recorded so far; the next attempt continues from them, bit-identically.
@@ -227,22 +191,20 @@ def train_job(job: Job, settings: Settings) -> bool:
     from sb3_rmarl.zoo.config import split_run_keys
     from sb3_rmarl.zoo.experiment import write_yaml
 
-    folder = run_dir(settings.output, job)
     folder.mkdir(parents=True, exist_ok=True)
-    hyperparams = job_hyperparams(job, settings)
     write_yaml(folder / "config.yml", hyperparams)
     run, kwargs = split_run_keys(hyperparams)
 
     def make_env():
         return make_marl_env(
-            job.env_id,
+            env_id,
             n_envs=int(run.get("n_envs", 1)),
-            seed=job.seed,
+            seed=seed,
             continuous_actions=run.get("continuous_actions", True),
             env_kwargs=run.get("env_kwargs"),
         )
 
-    algo = algorithm_class(job.algo)
+    algo = algorithm_class(algo_name)
     recorder, earlier_seconds, model = EpisodeRecorder(), 0.0, None
     saved = _saved_episodes(folder)
     if saved is not None:
@@ -254,16 +216,16 @@ def train_job(job: Job, settings: Settings) -> bool:
             earlier_seconds = float(saved["seconds"])
             n_steps, reset = remaining_timesteps(model), False
     if model is None:
-        model = algo("MlpPolicy", make_env(), seed=job.seed, verbose=0, **kwargs)
+        model = algo("MlpPolicy", make_env(), seed=seed, verbose=0, **kwargs)
         n_steps, reset = int(run["n_timesteps"]), True
     start = time.perf_counter()
-    model.learn(n_steps, callback=[recorder, _StopWhenRequested.make(settings.output)], reset_num_timesteps=reset)
+    model.learn(n_steps, callback=[recorder, grid.stop_callback(grid_output)], reset_num_timesteps=reset)
     wall_time = earlier_seconds + time.perf_counter() - start
     if remaining_timesteps(model) > 0:  # stopped on request, at a collection boundary
         save_run_state(model, folder / RUN_STATE_DIR)
         arrays = {**recorder.state_arrays(), "num_timesteps": model.num_timesteps, "seconds": wall_time}
         atomic_write(folder / RECORDER_FILE, _npz_bytes(arrays))
-        return False
+        return None
     model.save(folder / "model.zip")
     if hasattr(model, "save_adversary"):
         model.save_adversary(folder / "chi.zip")
@@ -272,8 +234,7 @@ def train_job(job: Job, settings: Settings) -> bool:
     team = np.asarray(recorder.team_rewards)
     np.savez(folder / "episodes.npz", team_rewards=team, timesteps=np.asarray(recorder.timesteps))
     last = team[-1000:]
-    result = {
-        "job": asdict(job),
+    summary = {
         "algo": algo.__name__,
         "n_timesteps": int(run["n_timesteps"]),
         "wall_time_s": wall_time,
@@ -283,10 +244,9 @@ def train_job(job: Job, settings: Settings) -> bool:
         "train_last1000_std": float(last.std()),
         "train_last1000_agent_means": np.mean(recorder.agent_rewards[-1000:], axis=0).tolist(),
     }
-    if has_paper_scale(job.env_id) and not run.get("env_kwargs"):
-        result["train_last1000_paper_mean"] = float(np.mean(to_paper_scale(job.env_id, last)))
-    write_json(result_path(settings.output, job), result)
-    return True
+    if has_paper_scale(env_id) and not run.get("env_kwargs"):
+        summary["train_last1000_paper_mean"] = float(np.mean(to_paper_scale(env_id, last)))
+    return summary
 
 
 def _saved_episodes(folder: Path) -> dict[str, Any] | None:
@@ -331,136 +291,8 @@ def test_job(job: Job, settings: Settings) -> bool:
         env_kwargs=env_kwargs,
     )
     result = {"job": asdict(job), "algo": config["algo"], **asdict(report.results[0])}
-    write_json(result_path(settings.output, job), result)
+    grid.write_json(job.result_path(settings.output), result)
     return True
-
-
-# ---------------------------------------------------------------------------------------------
-# Backends: submit ready jobs, collect finished ones; the scheduler below is the same for both
-
-
-class LocalBackend:
-    """A process pool on this machine; workers ignore SIGINT/SIGTERM (the scheduler asks them to stop)."""
-
-    def __init__(self, n_workers: int):
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-
-        self.pool = ProcessPoolExecutor(
-            n_workers, mp_context=multiprocessing.get_context("spawn"), initializer=_ignore_signals
-        )
-        self.n_workers = n_workers
-
-    def submit(self, job: Job, settings: Settings):
-        return self.pool.submit(run_job, asdict(job), asdict(settings))
-
-    def wait(self, handles: list) -> tuple[list[dict[str, Any]], list]:
-        from concurrent.futures import FIRST_COMPLETED, wait
-
-        done, pending = wait(handles, timeout=1.0, return_when=FIRST_COMPLETED)
-        return [future.result() for future in done], list(pending)
-
-    def close(self) -> None:
-        self.pool.shutdown(wait=True)
-
-
-class RayBackend:
-    """The same jobs as Ray tasks (one CPU each) on a cluster, or on a local Ray instance."""
-
-    def __init__(self, n_workers: int, address: str | None):
-        try:
-            import ray
-        except ImportError:
-            raise ValueError("--backend ray needs Ray: pip install 'sb3-rmarl[ray]'") from None
-        self.ray = ray
-        if address:
-            ray.init(address=address, log_to_driver=False)
-        else:
-            ray.init(num_cpus=n_workers, include_dashboard=False, log_to_driver=False)
-        self.n_workers = n_workers
-        self.remote_job = ray.remote(num_cpus=1, max_retries=0)(_ray_job)
-
-    def submit(self, job: Job, settings: Settings):
-        return self.remote_job.remote(asdict(job), asdict(settings))
-
-    def wait(self, handles: list) -> tuple[list[dict[str, Any]], list]:
-        done, pending = self.ray.wait(handles, num_returns=1, timeout=1.0)
-        return [self.ray.get(ref) for ref in done], list(pending)
-
-    def close(self) -> None:
-        self.ray.shutdown()
-
-
-def _ray_job(job_fields: dict[str, Any], settings_fields: dict[str, Any]) -> dict[str, Any]:
-    _ignore_signals()
-    return run_job(job_fields, settings_fields)
-
-
-def _ignore_signals() -> None:
-    # Ctrl-C reaches the whole process group: only the scheduler reacts, and asks the jobs to stop
-    # at a step boundary through the stop file, so no update is cut in half.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-
-
-def run_grid(
-    jobs: list[Job],
-    settings: Settings,
-    backend: LocalBackend | RayBackend,
-    on_finish: Callable[[Job, dict[str, Any]], None] = lambda job, status: None,
-) -> dict[str, str]:
-    """Run every job whose result is missing, each once its requirements are met.
-
-    A SIGINT or SIGTERM writes the stop file: running jobs end at a step boundary (a training saves
-    its run state), no new job starts, and this returns. Returns each attempted job's final status.
-    """
-    output = Path(settings.output)
-    (output / STOP_FILE).unlink(missing_ok=True)
-    pending = [job for job in jobs if read_result(output, job) is None]
-    statuses: dict[str, str] = {}
-    in_flight: dict[Any, Job] = {}
-    previous = {sig: signal.signal(sig, _request_stop(output)) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        while pending or in_flight:
-            if not stop_requested(output):
-                for job in list(pending):
-                    if len(in_flight) >= backend.n_workers:
-                        break
-                    blocked = [r for r in job.requires() if read_result(output, r) is None]
-                    if any(statuses.get(r.key, "") in ("failed", "skipped") for r in blocked):
-                        statuses[job.key] = "skipped"  # a requirement failed: report it, run the rest
-                        pending.remove(job)
-                        on_finish(job, {"status": "skipped"})
-                    elif not blocked:
-                        in_flight[backend.submit(job, settings)] = job
-                        pending.remove(job)
-            elif not in_flight:
-                break
-            if not in_flight:
-                if pending and not any(not _blocked(output, job) for job in pending):
-                    break  # everything left waits on a job that never finished
-                continue
-            results, still_running = backend.wait(list(in_flight))
-            for handle in set(in_flight) - set(still_running):
-                job = in_flight.pop(handle)
-                status = next(result for result in results if result["key"] == job.key)
-                statuses[job.key] = status["status"]
-                on_finish(job, status)
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-    return statuses
-
-
-def _blocked(output: Path, job: Job) -> bool:
-    return any(read_result(output, requirement) is None for requirement in job.requires())
-
-
-def _request_stop(output: Path):
-    def handler(signum, frame):
-        (output / STOP_FILE).write_text(str(signum))  # the exit status will say which signal ended the grid
-
-    return handler
 
 
 # ---------------------------------------------------------------------------------------------
@@ -481,12 +313,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--deterministic", action="store_true", help="test with deterministic actions (default: sampled, as the paper)"
     )
-    parser.add_argument("--backend", choices=("local", "ray"), default="local")
-    parser.add_argument("-j", "--n-jobs", type=int, default=max(os.cpu_count() or 1, 1), help="parallel jobs")
-    parser.add_argument("--ray-address", default="", help="an existing Ray cluster (default: start a local one)")
-    parser.add_argument("-o", "--output", default="results/reproduce", help="grid folder (reruns resume it)")
     parser.add_argument("--yaml-dir", default="", help="a folder of <algo>.yml files instead of zoo/hyperparams/")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    grid.add_backend_arguments(parser, default_output="results/reproduce")
 
 
 def check_arguments(args: argparse.Namespace) -> tuple[list[str], list[str], list[int], Settings]:
@@ -526,19 +354,8 @@ def _file_hash(path: Path) -> str:
 
 def check_grid_settings(settings: Settings) -> None:
     """A grid folder keeps the settings it was started with: a rerun that differs would mix results."""
-    path = Path(settings.output) / "grid.json"
     shared = {key: value for key, value in asdict(settings).items() if key not in ("output", "threads")}
-    if path.is_file():
-        recorded = json.loads(path.read_text())
-        changed = sorted(key for key in shared if recorded.get(key) != shared[key])
-        if changed:
-            details = ", ".join(f"{key}: {recorded.get(key)!r} -> {shared[key]!r}" for key in changed)
-            raise ValueError(
-                f"{settings.output!r} holds a grid made with other settings ({details}); "
-                "rerun with the same settings or give another -o"
-            )
-    else:
-        write_json(path, shared)
+    grid.check_settings_file(Path(settings.output), shared)
 
 
 def reproduce(args: argparse.Namespace) -> dict[str, Any]:
@@ -550,32 +367,8 @@ def reproduce(args: argparse.Namespace) -> dict[str, Any]:
     output.mkdir(parents=True, exist_ok=True)
     check_grid_settings(settings)
     jobs = plan_grid(env_ids, algos, seeds)
-    todo = [job for job in jobs if read_result(output, job) is None]
-    print(f"reproduce: {len(jobs)} jobs in the grid, {len(jobs) - len(todo)} already done, {len(todo)} to run")
-    progress = None if args.no_progress else _progress_bar(len(todo))
-    failures: list[str] = []
-
-    def on_finish(job: Job, status: dict[str, Any]) -> None:
-        message = f"{job.key}: {status['status']}"
-        if "seconds" in status:
-            message += f" in {status['seconds']:.0f} s"
-        if status["status"] in ("failed", "skipped"):
-            failures.append(f"{job.key}: {status.get('error', 'a job it needs did not finish')}")
-            message += f" ({status.get('error', 'a job it needs did not finish')})"
-        _say(progress, message)
-        if progress is not None and status["status"] != "interrupted":
-            progress.update(1)
-
     start = time.perf_counter()
-    if todo:
-        backend = LocalBackend(args.n_jobs) if args.backend == "local" else RayBackend(args.n_jobs, args.ray_address)
-        try:
-            run_grid(jobs, settings, backend, on_finish)
-        finally:
-            backend.close()
-            if progress is not None:
-                progress.close()
-    stop_signal = int((output / STOP_FILE).read_text() or signal.SIGINT) if stop_requested(output) else 0
+    failures, signum = grid.execute_grid("reproduce", jobs, settings, args)
     summary = paper_report.collect(output, env_ids, algos, seeds)
     report_settings = {
         **{key: value for key, value in asdict(settings).items() if key != "hyperparams_hash"},
@@ -583,34 +376,13 @@ def reproduce(args: argparse.Namespace) -> dict[str, Any]:
         "timesteps_note": f"{PAPER_BUDGET_STEPS} steps" if settings.budget == "paper" else f"{settings.budget}",
     }
     (output / "tables.md").write_text(paper_report.to_markdown(summary, algos, report_settings))
-    finished_curves = any(summary[env]["train"] for env in summary)
-    if finished_curves:
+    if any(summary[env]["train"] for env in summary):
         paper_report.plot_learning_curves(output, env_ids, algos, seeds, output / "figure2.png")
-    statuses = {job.key: "done" if read_result(output, job) is not None else "missing" for job in jobs}
-    write_json(
+    statuses = grid.statuses_of(jobs, output)
+    grid.write_json(
         output / "results.json",
         {"settings": report_settings, "results": summary, "jobs": statuses, "wall_time_s": time.perf_counter() - start},
     )
     print(f"Wrote {output / 'tables.md'}, {output / 'figure2.png'} and {output / 'results.json'}")
-    if stop_signal:
-        left = sum(status == "missing" for status in statuses.values())
-        print(f"reproduce: interrupted with {left} jobs left; rerun the same command to resume", flush=True)
-        raise SystemExit(128 + stop_signal)  # the shell's convention for "ended by this signal"
-    if failures:
-        raise ValueError(f"{len(failures)} jobs did not finish; first: {failures[0]}")
+    grid.conclude("reproduce", statuses, failures, signum)
     return summary
-
-
-def _progress_bar(total: int):
-    try:
-        from tqdm import tqdm
-    except ImportError:  # tqdm is an optional extra: plain lines then
-        return None
-    return tqdm(total=total, desc="reproduce", unit="job")
-
-
-def _say(progress: Any, message: str) -> None:
-    if progress is None:
-        print(message, flush=True)
-    else:
-        progress.write(message)
