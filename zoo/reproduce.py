@@ -109,7 +109,10 @@ def plan_grid(env_ids: Iterable[str], algos: Iterable[str], seeds: Iterable[int]
     algos = list(algos)
     if "rmarl" not in algos and any(algo != "rmarl" for algo in algos):
         raise ValueError("reproduce needs rmarl in --algos: its chi* is what the 'w/ chi*' baselines train under")
-    jobs: list[Job] = []
+    # RMARL runs first: they are the longest and every "w/ chi*" run waits for one; then the other
+    # trainings, then the tests (a worker that is free takes the first ready job of this list)
+    trains_first = [Job("train", env_id, "rmarl", "adversary", seed) for env_id in env_ids for seed in seeds]
+    tests: list[Job] = []
     for env_id in env_ids:
         for seed in seeds:
             trains = [Job("train", env_id, "rmarl", "adversary", seed)]
@@ -117,14 +120,14 @@ def plan_grid(env_ids: Iterable[str], algos: Iterable[str], seeds: Iterable[int]
                 if algo == "rmarl" or (algo == "mappo" and env_id in COMPETITIVE_SCENARIOS):
                     continue  # the paper runs MAPPO on the cooperative scenarios only
                 trains += [Job("train", env_id, algo, condition, seed) for condition in BASELINE_CONDITIONS]
-            jobs += trains
+            trains_first += trains[1:]
             for train in trains:
                 attacks = {"clean": ("none",), "noise": ("noise",), "chi": ("chi",)}.get(
                     train.condition,
                     ("none", "noise", "chi"),  # RMARL: clean cost, Table III and Table IV
                 )
-                jobs += [Job("test", env_id, train.algo, train.condition, seed, attack) for attack in attacks]
-    return jobs
+                tests += [Job("test", env_id, train.algo, train.condition, seed, attack) for attack in attacks]
+    return trains_first + tests
 
 
 # ---------------------------------------------------------------------------------------------
