@@ -118,6 +118,31 @@ def _activation_backward_(delta: th.Tensor, activated: th.Tensor, kind: str, out
         th.ops.aten.tanh_backward.grad_input(delta, activated, grad_input=out)
 
 
+class _DeltaPool:
+    """Delta buffers shared by the networks' backward passes, which run one after another (the critic's,
+    the actor's two chains, the adversary's): a few buffers instead of one per layer and network."""
+
+    def __init__(self, device: th.device):
+        self.device = device
+        self.buffers: dict[tuple[int, ...], list[th.Tensor]] = {}
+
+    def get(self, shape: tuple[int, ...], index: int) -> th.Tensor:
+        """The ``index``-th buffer of this shape (distinct indices: distinct buffers)."""
+        buffers = self.buffers.setdefault(shape, [])
+        while len(buffers) <= index:
+            buffers.append(th.empty(shape, device=self.device))
+        return buffers[index]
+
+    def chain(self, shapes: list[tuple[int, ...]]) -> list[th.Tensor]:
+        """Buffers for one backward chain: one per shape, distinct within the chain."""
+        used: dict[tuple[int, ...], int] = {}
+        chain = []
+        for shape in shapes:
+            chain.append(self.get(shape, used.get(shape, 0)))
+            used[shape] = used.get(shape, 0) + 1
+        return chain
+
+
 class _MLPBuffers:
     """Activations and deltas of one batched MLP at one batch size (layer inputs kept for the backward)."""
 
@@ -126,8 +151,8 @@ class _MLPBuffers:
         network: BatchedMLP,
         batch_size: int,
         device: th.device,
+        pool: _DeltaPool,
         with_input: bool = True,
-        two_delta_chains: bool = False,
     ):
         self.linears = [module for module in network.net if isinstance(module, BatchedLinear)]
         self.kinds = _activation_kinds(network) or []
@@ -138,9 +163,8 @@ class _MLPBuffers:
         input_size = sizes[0] if with_input else 0
         self.inputs = [th.empty(n_agents, batch_size, size, device=device) for size in [input_size, *sizes[1:-1]]]
         self.output = th.empty(n_agents, batch_size, sizes[-1], device=device)
-        self.deltas = [th.empty(n_agents, batch_size, size, device=device) for size in sizes[1:]]
-        # the actor backpropagates two losses (its own, and the adversary's Q) through the same forward
-        self.second_deltas = [th.empty_like(delta) for delta in self.deltas] if two_delta_chains else []
+        # (the actor backpropagates two losses, its own and the adversary's Q, one after the other)
+        self.deltas = pool.chain([(n_agents, batch_size, size) for size in sizes[1:]])
         self.input_grad = th.empty(n_agents, batch_size, input_size, device=device)
         # every parameter's gradient is a view into one [n_agents, parameters per agent] buffer, so that
         # the per-agent gradient norms and the clipping are one operation each (clip_flat_grad_norm_per_agent)
@@ -221,9 +245,10 @@ class FusedGDAStep:
 
     def _allocate(self, batch_size: int, device: th.device) -> None:
         policy = self.policy
-        self.adversary_buffers = _MLPBuffers(policy.adversary, batch_size, device)
-        self.actor_buffers = _MLPBuffers(policy.actor, batch_size, device, two_delta_chains=True)
-        self.critic_buffers = _MLPBuffers(policy.critic, batch_size, device, with_input=False)
+        pool = _DeltaPool(device)
+        self.adversary_buffers = _MLPBuffers(policy.adversary, batch_size, device, pool)
+        self.actor_buffers = _MLPBuffers(policy.actor, batch_size, device, pool)
+        self.critic_buffers = _MLPBuffers(policy.critic, batch_size, device, pool, with_input=False)
         n_agents, act_dim = policy.layout.n_agents, policy.layout.max_act_dim
         self.direction = th.empty(n_agents, batch_size, policy.layout.max_obs_dim, device=device)
         shape = (n_agents, batch_size, act_dim)
@@ -363,7 +388,7 @@ class FusedGDAStep:
             actor.set_grads()
         if adversary_grads:
             # the Q chain down to the actor's input: rho's gradient (times the masks and d), then P's
-            actor.backward(self.raw_grad_q, actor.second_deltas, weights=False, input_grad=True)
+            actor.backward(self.raw_grad_q, actor.deltas, weights=False, input_grad=True)
             adversary = self.adversary_buffers
             direction_grad = _mask_(actor.input_grad, self.actor_mask).mul_(policy.perturbation_radius)
             out_grad = adversary.deltas[-1]
