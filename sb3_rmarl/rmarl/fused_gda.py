@@ -263,16 +263,27 @@ class FusedGDAStep:
         self.actor_mask = _partial_mask(policy.actor.input_mask)
         self.adversary_in_mask = _partial_mask(policy.adversary.input_mask)
         self.adversary_out_mask = _partial_mask(policy.adversary.output_mask)
+        # the regulariser: mean over each agent's real action entries and the batch, and its gradient's scale
+        self.regularizer_counts = policy.act_mask.sum(dim=1) * batch_size
+        self.regularizer_grad_scale = (2.0 * self.actor_regularization / self.regularizer_counts).view(-1, 1, 1)
 
     @th.no_grad()
     def prepare(self, observations: th.Tensor, context: CriticContext) -> None:
-        """Take the minibatch's true observations ``[batch, n_agents, obs]`` and the critics' context."""
+        """Take the minibatch's true observations ``[batch, n_agents, obs]`` and the critics' context.
+
+        The critics must stay frozen until the next ``prepare`` (as in the GDA loop): what depends on
+        their weights alone is computed here once.
+        """
         batch_size = observations.shape[0]
         if self._batch_size != batch_size:
             self._allocate(batch_size, observations.device)
         self.observations = observations.transpose(0, 1).contiguous()  # agent-major, as every network wants
         _mask_(self.adversary_buffers.inputs[0].copy_(self.observations), self.adversary_in_mask)
         self.context = context
+        # the critics' last layer has one output and its gradient is the constant 1/batch: its input
+        # gradient is the weight row times 1/batch for every sample (what a K=1 bmm would form)
+        critic_top = self.critic_buffers.linears[-1]
+        self.critic_top_rows = critic_top.weight.transpose(1, 2) * (1.0 / batch_size)
 
     # ----- forward ---------------------------------------------------------------------------------
     def _forward(self) -> tuple[th.Tensor, th.Tensor]:
@@ -299,7 +310,7 @@ class FusedGDAStep:
             _linear_(out, critic.inputs[depth], layer.weight, layer.bias, None if last else critic.kinds[depth])
         mean_q = critic.output.mean(dim=(1, 2))
         masked_raw = raw if self.act_mask is None else raw * self.act_mask
-        regularizer = masked_raw.square().sum(dim=(1, 2)) / (policy.act_mask.sum(dim=1) * raw.shape[1])
+        regularizer = masked_raw.square().sum(dim=(1, 2)) / self.regularizer_counts
         return mean_q, regularizer
 
     def _action_head_forward(self, raw: th.Tensor) -> th.Tensor:
@@ -342,11 +353,9 @@ class FusedGDAStep:
         """From d(sum_i mean Q^i)/dQ = 1/batch through the frozen critics and the head to the actor output."""
         critic = self.critic_buffers
         deltas, last = critic.deltas, len(critic.linears) - 1
-        # the last layer has one output and its gradient is the constant 1/batch: its input gradient
-        # is the weight row times 1/batch for every sample (the product a K=1 bmm would form)
         previous = deltas[last - 1]
-        top_rows = critic.linears[last].weight.transpose(1, 2) * (1.0 / critic.output.shape[1])
-        _activation_backward_(top_rows.expand_as(previous), critic.inputs[last], critic.kinds[last - 1], out=previous)
+        top_rows = self.critic_top_rows.expand_as(previous)
+        _activation_backward_(top_rows, critic.inputs[last], critic.kinds[last - 1], out=previous)
         delta = previous
         for depth in range(last - 1, 0, -1):
             previous = deltas[depth - 1]
@@ -381,9 +390,8 @@ class FusedGDAStep:
             total = self.raw_grad_total
             th.neg(self.raw_grad_q, out=total)
             if regularize and self.actor_regularization != 0.0:
-                counts = policy.act_mask.sum(dim=1).view(-1, 1, 1) * raw.shape[1]
-                scale = 2.0 * self.actor_regularization / counts
-                total.addcmul_(raw if self.act_mask is None else raw * self.act_mask, scale)
+                masked_raw = raw if self.act_mask is None else raw * self.act_mask
+                total.addcmul_(masked_raw, self.regularizer_grad_scale)
             actor.backward(total, actor.deltas, weights=True, input_grad=False)
             actor.set_grads()
         if adversary_grads:
