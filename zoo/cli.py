@@ -1,7 +1,7 @@
 """``python -m sb3_rmarl.zoo <command>`` (also the ``sb3-rmarl-zoo`` console script).
 
-Commands: ``train``, ``enjoy``, ``evaluate``, ``plot``, ``reproduce``. A bad input (unknown algo, env, key,
-experiment) ends with a one-line error and exit status 2.
+Commands: ``train``, ``enjoy``, ``evaluate``, ``plot``, ``reproduce``, ``robustness``. A bad input (unknown
+algo, env, key, experiment) ends with a one-line error and exit status 2.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import sys
 
 import torch
 
-from sb3_rmarl.zoo import enjoy, evaluate, plot, reproduce, train
+from sb3_rmarl.zoo import enjoy, evaluate, plot, reproduce, robustness_matrix, train
 
 COMMANDS = {
     "train": (train.add_arguments, train.train, "train an algorithm into logs/<algo>/<env>_<N>/"),
@@ -19,6 +19,11 @@ COMMANDS = {
     "evaluate": (evaluate.add_arguments, evaluate.evaluate, "robustness matrix of trained models"),
     "plot": (plot.add_arguments, plot.plot, "learning curves or robustness bars as PNG"),
     "reproduce": (reproduce.add_arguments, reproduce.reproduce, "the paper's Tables II-IV and Figure 2, resumable"),
+    "robustness": (
+        robustness_matrix.add_arguments,
+        robustness_matrix.robustness,
+        "robustness matrix under attacks the models never saw (seeds, CIs, worst case), resumable",
+    ),
 }
 
 

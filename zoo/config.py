@@ -96,20 +96,43 @@ def read_yaml(path: Path) -> dict[str, Any]:
     return numbers_fixed(data)
 
 
-def load_hyperparams(algo_name: str, env_id: str, path: str | Path | None = None) -> dict[str, Any]:
-    """The ``default`` block merged with the env's block of ``<algo>.yml`` (or of ``path``), validated."""
+VARIANTS_SECTION = "variants"
+
+
+def load_hyperparams(
+    algo_name: str, env_id: str, path: str | Path | None = None, variant: str | None = None
+) -> dict[str, Any]:
+    """The ``default`` block merged with the env's block of ``<algo>.yml`` (or of ``path``), validated.
+
+    :param variant: a named option set of the file's ``variants`` section (e.g. ``rmarl.yml``'s
+        ``alternating``), applied on top: the same algorithm with some options changed, for every env.
+    """
     algo = algorithm_class(algo_name)
     env_id = check_env_id(env_id)
     path = Path(path) if path is not None else HYPERPARAMS_DIR / f"{algo_name}.yml"
     data = read_yaml(path)
+    variants = data.pop(VARIANTS_SECTION, None) or {}
+    if not isinstance(variants, dict):
+        raise ValueError(f"{str(path)!r}: section {VARIANTS_SECTION!r} must map variant names to option sets")
     for section, block in data.items():
         if block is not None and not isinstance(block, dict):
             raise ValueError(f"{str(path)!r}: section {section!r} must be a mapping, got {block!r}")
         if section != "default" and section not in MPE_ENV_IDS:
-            raise ValueError(f"{str(path)!r}: unknown env section {section!r}; valid: default, {list(MPE_ENV_IDS)}")
+            raise ValueError(
+                f"{str(path)!r}: unknown env section {section!r}; valid: default, {VARIANTS_SECTION}, "
+                f"{list(MPE_ENV_IDS)}"
+            )
         validate_keys(block or {}, algo, f"{path.name} [{section}]")
+    for name, block in variants.items():
+        if not isinstance(block, dict) or not block:
+            raise ValueError(f"{str(path)!r}: variant {name!r} must be a non-empty mapping of options")
+        validate_keys(block, algo, f"{path.name} [{VARIANTS_SECTION}.{name}]")
     merged = dict(data.get("default") or {})
     merged.update(data.get(env_id) or {})
+    if variant is not None:
+        if variant not in variants:
+            raise ValueError(f"{algo_name} has no variant {variant!r} in {path.name}; variants: {sorted(variants)}")
+        merged.update(variants[variant])
     return merged
 
 

@@ -49,6 +49,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("-params", "--hyperparams", nargs="+", help="overrides key:value (YAML values)")
     parser.add_argument("-yaml", "--yaml-file", help="a hyperparameter file instead of zoo/hyperparams/<algo>.yml")
+    parser.add_argument("--variant", help="a named option set of the file's variants section, e.g. alternating")
     parser.add_argument("--env-kwargs", nargs="+", help="scenario kwargs key:value, e.g. N:4")
     parser.add_argument(
         "--train-perturbation",
@@ -81,7 +82,7 @@ def train_perturbation_config(spec: str) -> dict[str, Any] | None:
 def build_hyperparams(args: argparse.Namespace) -> dict[str, Any]:
     """The file's hyperparameters, the command line's overrides on top, all validated."""
     algo = algorithm_class(args.algo)
-    hyperparams = load_hyperparams(args.algo, args.env, args.yaml_file)
+    hyperparams = load_hyperparams(args.algo, args.env, args.yaml_file, getattr(args, "variant", None))
     overrides = parse_overrides(args.hyperparams)
     validate_keys(overrides, algo, "-params")
     hyperparams.update(overrides)

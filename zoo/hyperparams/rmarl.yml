@@ -56,3 +56,11 @@ simple_tag_v3:
 
 simple_world_comm_v3:
   n_timesteps: 250000
+
+# Named option sets of the same algorithm (`zoo robustness --victims rmarl:<name>`,
+# `zoo train --algo rmarl --variant <name>`), applied on top of the scenario's block.
+variants:
+  alternating:  # the authors' code: an actor step, then an adversary step against the refreshed actor
+    gda_mode: alternating
+  noisy_adversary:  # the authors' option: truncated-normal noise (std 0.5) under the adversary's output
+    adversary_noise_std: 0.5

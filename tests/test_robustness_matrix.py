@@ -1,0 +1,71 @@
+"""``zoo robustness``: which attacks each victim meets, and the matrix end to end at a tiny budget."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from zoo_helpers import tiny_yaml_dir
+
+from sb3_rmarl.zoo.config import load_hyperparams
+from sb3_rmarl.zoo.robustness_matrix import ATTACKS, UNSEEN_ATTACKS, MatrixJob, plan_matrix
+
+
+def test_plan_tests_every_victim_under_every_attack_it_never_saw():
+    jobs = plan_matrix(["simple_spread_v3"], ["maddpg", "rmarl:alternating"], [0, 1, 2])
+    trains = {job.victim for job in jobs if job.kind == "train"}
+    assert trains == {"maddpg", "rmarl:alternating", "rmarl"}  # paper RMARL: the transfer chi* comes from it
+    maddpg_attacks = {job.attack for job in jobs if job.kind == "test" and job.victim == "maddpg" and job.seed == 0}
+    assert maddpg_attacks == set(ATTACKS) - {"chi-own", "chi-transfer"} | {"chi-transfer:1"}
+    # the transfer attack of seed 2 is seed 0's chi*, never the victim's own
+    transfer = next(job for job in jobs if job.kind == "test" and job.seed == 2 and job.attack.startswith("chi-t"))
+    assert transfer.transfer_from == 0
+    assert MatrixJob("train", "simple_spread_v3", "rmarl", 0) in transfer.requires()
+    learned = MatrixJob("test", "simple_spread_v3", "maddpg", 1, "learned")
+    assert MatrixJob("attacker", "simple_spread_v3", "maddpg", 1) in learned.requires()
+    assert "chi-own" not in UNSEEN_ATTACKS and "clean" not in UNSEEN_ATTACKS
+    position = {job: index for index, job in enumerate(jobs)}
+    assert all(position[requirement] < position[job] for job in jobs for requirement in job.requires())
+
+
+def test_the_transfer_attack_needs_two_seeds():
+    with pytest.raises(ValueError, match="at least 2 --seeds"):
+        plan_matrix(["simple_spread_v3"], ["maddpg"], [0])
+
+
+def test_variants_are_named_option_sets_of_the_yaml():
+    assert load_hyperparams("rmarl", "simple_spread_v3", variant="alternating")["gda_mode"] == "alternating"
+    assert load_hyperparams("rmarl", "simple_spread_v3")["gda_mode"] == "simultaneous"
+    with pytest.raises(ValueError, match="rmarl has no variant 'league'"):
+        load_hyperparams("rmarl", "simple_spread_v3", variant="league")
+
+
+def test_robustness_matrix_end_to_end(tmp_path):
+    yaml_dir, output = tiny_yaml_dir(tmp_path / "yaml"), tmp_path / "matrix"
+    with open(yaml_dir / "rmarl.yml", "a") as file:
+        file.write("\nvariants:\n  alternating:\n    gda_mode: alternating\n")
+    command = [sys.executable, "-m", "sb3_rmarl.zoo", "robustness", "--budget", "zoo", "--yaml-dir", str(yaml_dir)]
+    command += ["--test-episodes", "3", "--attacker-steps", "300", "--seeds", "0", "1", "-j", "2", "--no-progress"]
+    command += ["--victims", "maddpg", "rmarl:alternating", "-o", str(output)]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stdout + result.stderr
+
+    matrix = json.loads((output / "matrix.json").read_text())
+    assert set(matrix["jobs"].values()) == {"done"}
+    rows = matrix["results"]["simple_spread_v3"]
+    assert set(rows["maddpg"]["cells"]) == set(ATTACKS) - {"chi-own"}
+    assert set(rows["rmarl:alternating"]["cells"]) == set(ATTACKS)
+    for victim, row in rows.items():
+        unseen = {attack: row["cells"][attack]["mean"] for attack in UNSEEN_ATTACKS}
+        assert row["worst_unseen"]["mean"] == min(unseen.values()), victim
+        assert row["worst_unseen"]["attack"] == min(unseen, key=unseen.get)
+        clean = row["cells"]["clean"]
+        assert clean["mean"] == pytest.approx(np.mean(clean["per_seed"])) and clean["seeds"] == 2
+    maddpg_clean = rows["maddpg"]["cells"]["clean"]["mean"]
+    cost = (maddpg_clean - rows["rmarl:alternating"]["cells"]["clean"]["mean"]) / abs(maddpg_clean)
+    assert rows["rmarl:alternating"]["clean_cost"] == pytest.approx(cost) and rows["maddpg"]["clean_cost"] == 0
+    table = (output / "matrix.md").read_text()
+    assert "| rmarl:alternating |" in table and "other seed's chi*" in table and "(paper scale)" in table
+    assert (output / "matrix.png").read_bytes()[:4] == b"\x89PNG"
+    assert (output / "runs/simple_spread_v3/maddpg_s1/attacker.zip").is_file()

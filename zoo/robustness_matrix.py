@@ -1,0 +1,386 @@
+"""``python -m sb3_rmarl.zoo robustness``: the robustness matrix, judged on attacks a model never saw.
+
+For each scenario, victim and seed: train the victim, train an ATLA-style learned attacker against it
+(frozen), then test it clean and under every attack: truncated normal (the paper's noise), uniform in
+the ball, PGD on its own critic and on its action change, the learned attacker, the chi* of its own
+run (RMARL victims) and the chi* of ANOTHER seed's paper-faithful RMARL run (transfer). Reported per
+victim: mean and 95% confidence interval over seeds on both reward scales, the worst case over the
+attacks it did not train against ("unseen"), and the clean cost against MADDPG.
+
+A victim is an algorithm, or ``algo:variant`` for a named option set of its YAML's ``variants``
+section (e.g. ``rmarl:alternating``). Victims train clean (RMARL with its own adversary).
+
+Same grid machinery as ``reproduce`` (:mod:`sb3_rmarl.zoo.grid`): resumable, ``local`` or ``ray``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_rmarl.zoo import grid
+from sb3_rmarl.zoo.config import HYPERPARAMS_DIR, algorithm_class, check_env_id, load_hyperparams
+from sb3_rmarl.zoo.reproduce import PAPER_BUDGET_STEPS, train_run
+
+ATTACKS = ("clean", "noise", "uniform", "pgd-critic", "pgd-action", "learned", "chi-own", "chi-transfer")
+ATTACK_LABELS = {
+    "clean": "clean",
+    "noise": "truncated normal",
+    "uniform": "uniform",
+    "pgd-critic": "PGD critic",
+    "pgd-action": "PGD action",
+    "learned": "learned attacker",
+    "chi-own": "own chi*",
+    "chi-transfer": "other seed's chi*",
+}
+REFERENCE_RMARL = "rmarl"  # the paper-faithful RMARL whose chi* the transfer attack uses
+# Student-t 97.5% quantiles for a 95% interval over a few seeds (df = seeds - 1)
+_T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262, 10: 2.228}
+
+
+def is_robust_victim(victim: str) -> bool:
+    """Victims that train against their own adversary (RMARL and its variants)."""
+    return victim.split(":")[0] == "rmarl"
+
+
+# what no victim trained against: everything but clean and (RMARL) the victim's own chi*
+UNSEEN_ATTACKS = tuple(attack for attack in ATTACKS if attack not in ("clean", "chi-own"))
+
+
+def victim_attacks(victim: str) -> tuple[str, ...]:
+    return tuple(attack for attack in ATTACKS if attack != "chi-own" or is_robust_victim(victim))
+
+
+@dataclass
+class MatrixSettings:
+    """What every job of one matrix grid shares (stored in ``grid.json``)."""
+
+    output: str
+    seeds: list[int]
+    budget: str = "paper"
+    test_episodes: int = 500
+    attacker_steps: int = 50_000
+    radius: float = 1.0
+    yaml_dir: str = ""
+    threads: int = 1
+    hyperparams_hash: dict[str, str] = field(default_factory=dict)
+
+    def yaml_path(self, algo: str) -> Path:
+        return (Path(self.yaml_dir) if self.yaml_dir else HYPERPARAMS_DIR) / f"{algo}.yml"
+
+
+@dataclass(frozen=True)
+class MatrixJob:
+    """A victim's training, its learned attacker's training, or its test under one attack."""
+
+    kind: str  # "train", "attacker" or "test"
+    env_id: str
+    victim: str
+    seed: int
+    attack: str = ""
+
+    @property
+    def run_name(self) -> str:
+        return f"{self.victim.replace(':', '-')}_s{self.seed}"
+
+    @property
+    def key(self) -> str:
+        return f"{self.kind}:{self.env_id}/{self.run_name}" + (f"@{self.attack}" if self.kind == "test" else "")
+
+    def run_dir(self, output: str | Path) -> Path:
+        return Path(output) / "runs" / self.env_id / self.run_name
+
+    def result_path(self, output: str | Path) -> Path:
+        if self.kind == "train":
+            return self.run_dir(output) / "train.json"
+        if self.kind == "attacker":
+            return self.run_dir(output) / "attacker.json"
+        return Path(output) / "tests" / self.env_id / f"{self.run_name}@{self.attack}.json"
+
+    def requires(self) -> tuple[MatrixJob, ...]:
+        trained = MatrixJob("train", self.env_id, self.victim, self.seed)
+        if self.kind == "train":
+            return ()
+        attack = self.attack.split(":")[0]
+        if self.kind == "attacker" or attack not in ("learned", "chi-transfer"):
+            return (trained,)
+        if attack == "learned":
+            return (trained, MatrixJob("attacker", self.env_id, self.victim, self.seed))
+        return (trained, MatrixJob("train", self.env_id, REFERENCE_RMARL, self.transfer_from))
+
+    @property
+    def transfer_from(self) -> int:
+        """For a chi-transfer test: the seed of the RMARL run whose chi* is used (``chi-transfer:<seed>``)."""
+        return int(self.attack.split(":")[1]) if ":" in self.attack else self.seed
+
+    def execute(self, settings: MatrixSettings) -> bool:
+        if self.kind == "train":
+            return self._train(settings)
+        if self.kind == "attacker":
+            return self._train_attacker(settings)
+        return self._test(settings)
+
+    def _train(self, settings: MatrixSettings) -> bool:
+        algo, _, variant = self.victim.partition(":")
+        hyperparams = load_hyperparams(algo, self.env_id, settings.yaml_path(algo), variant or None)
+        if settings.budget != "zoo":
+            hyperparams["n_timesteps"] = PAPER_BUDGET_STEPS if settings.budget == "paper" else int(settings.budget)
+        summary = train_run(self.run_dir(settings.output), algo, self.env_id, self.seed, hyperparams, settings.output)
+        if summary is None:
+            return False
+        grid.write_json(self.result_path(settings.output), {"job": asdict(self), **summary})
+        return True
+
+    def _victim(self, settings: MatrixSettings):
+        return algorithm_class(self.victim.split(":")[0]).load(self.run_dir(settings.output) / "model.zip")
+
+    def _train_attacker(self, settings: MatrixSettings) -> bool:
+        from sb3_rmarl.perturbations import train_learned_attacker
+
+        start = time.perf_counter()
+        attacker = train_learned_attacker(
+            self._victim(settings), self.env_id, settings.radius, settings.attacker_steps, seed=30_000 + self.seed
+        )
+        attacker.save(self.run_dir(settings.output) / "attacker.zip")
+        summary = {
+            "job": asdict(self),
+            "attacker_steps": settings.attacker_steps,
+            "seconds": time.perf_counter() - start,
+        }
+        grid.write_json(self.result_path(settings.output), summary)
+        return True
+
+    def _test(self, settings: MatrixSettings) -> bool:
+        from sb3_rmarl.robustness import evaluate_robustness
+        from sb3_rmarl.zoo.attacks import attack_config
+
+        name = self.attack.split(":")[0]
+        if name == "learned":
+            config = {"name": "learned_adversary", "path": str(self.run_dir(settings.output) / "attacker.zip")}
+        elif name == "chi-own":
+            config = {"name": "learned_adversary", "path": str(self.run_dir(settings.output) / "chi.zip")}
+        elif name == "chi-transfer":
+            source = MatrixJob("train", self.env_id, REFERENCE_RMARL, self.transfer_from).run_dir(settings.output)
+            config = {"name": "learned_adversary", "path": str(source / "chi.zip")}
+        else:
+            config = attack_config("none" if name == "clean" else name, settings.radius)
+        report = evaluate_robustness(
+            self._victim(settings), self.env_id, {name: config}, settings.test_episodes, seed=20_000 + self.seed
+        )
+        grid.write_json(self.result_path(settings.output), {"job": asdict(self), **asdict(report.results[0])})
+        return True
+
+
+def plan_matrix(env_ids: list[str], victims: list[str], seeds: list[int]) -> list[MatrixJob]:
+    """Trainings first (the reference RMARL too: its chi* is the transfer attack), then attackers, then tests."""
+    if len(seeds) < 2:
+        raise ValueError("robustness needs at least 2 --seeds: the transfer attack uses another seed's chi*")
+    trained_victims = list(dict.fromkeys([REFERENCE_RMARL, *victims]))
+    trains = [MatrixJob("train", env, victim, seed) for env in env_ids for victim in trained_victims for seed in seeds]
+    attackers = [MatrixJob("attacker", env, victim, seed) for env in env_ids for victim in victims for seed in seeds]
+    tests = []
+    for env in env_ids:
+        for victim in victims:
+            for index, seed in enumerate(seeds):
+                for attack in victim_attacks(victim):
+                    if attack == "chi-transfer":
+                        attack = f"chi-transfer:{seeds[(index + 1) % len(seeds)]}"
+                    tests.append(MatrixJob("test", env, victim, seed, attack))
+    return trains + attackers + tests
+
+
+# ---------------------------------------------------------------------------------------------
+# The report
+
+
+def _ci95(values: np.ndarray) -> float | None:
+    """Half width of the Student-t 95% interval of the mean over seeds."""
+    if len(values) < 2:
+        return None
+    quantile = _T975.get(len(values) - 1, 1.96)
+    return float(quantile * values.std(ddof=1) / np.sqrt(len(values)))
+
+
+def collect_matrix(output: Path, env_ids: list[str], victims: list[str], seeds: list[int]) -> dict[str, Any]:
+    """Per scenario and victim: each attack's mean and 95% CI over seeds (mpe2 and paper scale), the
+    worst case over the unseen attacks, and the clean cost against MADDPG."""
+    summary: dict[str, Any] = {}
+    for env_id in env_ids:
+        rows: dict[str, Any] = {}
+        for victim in victims:
+            cells: dict[str, Any] = {}
+            for attack in victim_attacks(victim):
+                tests = []
+                for index, seed in enumerate(seeds):
+                    name = f"chi-transfer:{seeds[(index + 1) % len(seeds)]}" if attack == "chi-transfer" else attack
+                    result = grid.read_result(MatrixJob("test", env_id, victim, seed, name), output)
+                    if result is not None:
+                        tests.append(result)
+                if not tests:
+                    continue
+                means = np.asarray([test["mean"] for test in tests])
+                cell = {"seeds": len(tests), "per_seed": means.tolist(), "mean": float(means.mean())}
+                cell["ci95"] = _ci95(means)
+                if tests[0].get("paper_mean") is not None:
+                    paper = np.asarray([test["paper_mean"] for test in tests])
+                    cell.update(paper_mean=float(paper.mean()), paper_ci95=_ci95(paper))
+                cells[attack] = cell
+            unseen = [attack for attack in UNSEEN_ATTACKS if attack in cells]
+            row: dict[str, Any] = {"cells": cells}
+            if unseen and len(unseen) == len(UNSEEN_ATTACKS):
+                worst = min(unseen, key=lambda attack: cells[attack]["mean"])
+                row["worst_unseen"] = {"attack": worst, **cells[worst]}
+            rows[victim] = row
+        reference = rows.get("maddpg", {}).get("cells", {}).get("clean")
+        for row in rows.values():
+            if reference is not None and "clean" in row["cells"]:
+                # the share of MADDPG's clean reward lost (rewards are negative: lower is worse)
+                row["clean_cost"] = (reference["mean"] - row["cells"]["clean"]["mean"]) / abs(reference["mean"])
+        summary[env_id] = rows
+    return summary
+
+
+def matrix_markdown(summary: dict[str, Any], settings: MatrixSettings) -> str:
+    lines = [
+        "# Robustness matrix: attacks the models never trained against",
+        "",
+        f"Budget {settings.budget}; seeds {settings.seeds}; {settings.test_episodes} deterministic test episodes per "
+        f"seed and attack; radius d = {settings.radius:g}; learned attacker {settings.attacker_steps} steps. Cells: "
+        "mean over seeds +- 95% CI (Student t over seeds). 'worst unseen' = the lowest mean over every attack "
+        "except clean and the victim's own chi*; 'clean cost' = share of MADDPG's clean reward lost.",
+        "",
+    ]
+    for env_id, rows in summary.items():
+        for scale in ("mpe2", "paper"):
+            key, ci_key = ("mean", "ci95") if scale == "mpe2" else ("paper_mean", "paper_ci95")
+            if not any(key in cell for row in rows.values() for cell in row["cells"].values()):
+                continue
+            header = ["victim", *[ATTACK_LABELS[attack] for attack in ATTACKS], "worst unseen", "clean cost"]
+            lines += [f"## {env_id} ({scale} scale)", "", "| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
+            for victim, row in rows.items():
+                cells = [_format(row["cells"].get(attack), key, ci_key) for attack in ATTACKS]
+                worst = row.get("worst_unseen")
+                worst_text = (
+                    "-" if worst is None else f"{_format(worst, key, ci_key)} ({ATTACK_LABELS[worst['attack']]})"
+                )
+                cost = row.get("clean_cost")
+                lines.append(
+                    f"| {victim} | "
+                    + " | ".join(cells)
+                    + f" | {worst_text} | {'-' if cost is None else f'{cost:+.1%}'} |"
+                )
+            lines.append("")
+    return "\n".join(lines)
+
+
+def _format(cell: dict[str, Any] | None, key: str, ci_key: str) -> str:
+    if cell is None or key not in cell:
+        return "-"
+    ci = cell.get(ci_key)
+    return f"{cell[key]:.1f}" + ("" if ci is None else f" +- {ci:.1f}")
+
+
+def plot_matrix(summary: dict[str, Any], path: Path) -> Path:
+    """Grouped bars per attack (one bar per victim, 95% CI over seeds), one panel per scenario."""
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only, no display
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(len(summary), 1, figsize=(11, 4.2 * len(summary)), squeeze=False)
+    for axis, (env_id, rows) in zip(axes[:, 0], summary.items()):
+        width = 0.8 / max(len(rows), 1)
+        for index, (victim, row) in enumerate(rows.items()):
+            means = [row["cells"].get(attack, {}).get("mean", np.nan) for attack in ATTACKS]
+            errors = [row["cells"].get(attack, {}).get("ci95") or 0.0 for attack in ATTACKS]
+            axis.bar(np.arange(len(ATTACKS)) + index * width, means, width, yerr=errors, label=victim, capsize=2)
+        axis.set_xticks(np.arange(len(ATTACKS)) + 0.4 - width / 2, [ATTACK_LABELS[a] for a in ATTACKS], rotation=15)
+        axis.set(ylabel="test team reward (mpe2 scale)", title=f"{env_id}: robustness under unseen attacks")
+        axis.legend(fontsize=8)
+    figure.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+    return path
+
+
+# ---------------------------------------------------------------------------------------------
+# Command line
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--envs", nargs="+", default=["simple_spread_v3"], help="mpe2 scenario ids")
+    parser.add_argument(
+        "--victims", nargs="+", default=["maddpg", "m3ddpg", "rmarl"], help="algo or algo:variant (YAML variants)"
+    )
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    parser.add_argument("--budget", default="paper", help="paper (250k steps), zoo (each YAML's), or a number of steps")
+    parser.add_argument("--test-episodes", type=int, default=500, help="test episodes per victim, seed and attack")
+    parser.add_argument("--attacker-steps", type=int, default=50_000, help="training steps of each learned attacker")
+    parser.add_argument("--radius", type=float, default=1.0, help="attack radius d")
+    parser.add_argument("--yaml-dir", default="", help="a folder of <algo>.yml files instead of zoo/hyperparams/")
+    grid.add_backend_arguments(parser, default_output="results/robustness")
+
+
+def check_matrix_arguments(args: argparse.Namespace) -> tuple[list[str], list[str], MatrixSettings]:
+    env_ids = [check_env_id(env_id) for env_id in args.envs]
+    if args.budget not in ("paper", "zoo") and not (args.budget.isdigit() and int(args.budget) > 0):
+        raise ValueError(f"--budget must be paper, zoo or a positive number of steps, got {args.budget!r}")
+    for name, value in (("--test-episodes", args.test_episodes), ("--attacker-steps", args.attacker_steps)):
+        if value < 1:
+            raise ValueError(f"{name} must be >= 1, got {value}")
+    if not args.radius > 0:
+        raise ValueError(f"--radius must be > 0, got {args.radius}")
+    if len(set(args.seeds)) != len(args.seeds):
+        raise ValueError(f"--seeds has duplicates: {args.seeds}")
+    settings = MatrixSettings(
+        output=str(Path(args.output).resolve()),
+        seeds=list(args.seeds),
+        budget=args.budget,
+        test_episodes=args.test_episodes,
+        attacker_steps=args.attacker_steps,
+        radius=args.radius,
+        yaml_dir=str(Path(args.yaml_dir).resolve()) if args.yaml_dir else "",
+        threads=getattr(args, "threads", 1),
+    )
+    import hashlib
+
+    for victim in dict.fromkeys([REFERENCE_RMARL, *args.victims]):
+        algo, _, variant = victim.partition(":")
+        algorithm_class(algo)
+        load_hyperparams(algo, env_ids[0], settings.yaml_path(algo), variant or None)  # fails early on a bad variant
+        settings.hyperparams_hash[algo] = hashlib.sha256(settings.yaml_path(algo).read_bytes()).hexdigest()[:16]
+    return env_ids, list(dict.fromkeys(args.victims)), settings
+
+
+def robustness(args: argparse.Namespace) -> dict[str, Any]:
+    """Run (or resume) the matrix grid, then write ``matrix.md``, ``matrix.png`` and ``matrix.json``."""
+    env_ids, victims, settings = check_matrix_arguments(args)
+    output = Path(settings.output)
+    output.mkdir(parents=True, exist_ok=True)
+    grid.check_settings_file(output, {k: v for k, v in asdict(settings).items() if k not in ("output", "threads")})
+    jobs = plan_matrix(env_ids, victims, settings.seeds)
+    start = time.perf_counter()
+    failures, signum = grid.execute_grid("robustness", jobs, settings, args)
+    summary = collect_matrix(output, env_ids, victims, settings.seeds)
+    (output / "matrix.md").write_text(matrix_markdown(summary, settings))
+    if any(row["cells"] for rows in summary.values() for row in rows.values()):
+        plot_matrix(summary, output / "matrix.png")
+    statuses = grid.statuses_of(jobs, output)
+    grid.write_json(
+        output / "matrix.json",
+        {
+            "settings": asdict(settings),
+            "results": summary,
+            "jobs": statuses,
+            "wall_time_s": time.perf_counter() - start,
+        },
+    )
+    print((output / "matrix.md").read_text())
+    grid.conclude("robustness", statuses, failures, signum)
+    return summary
