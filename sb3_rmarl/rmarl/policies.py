@@ -10,6 +10,7 @@ import torch as th
 
 from sb3_rmarl.maddpg.policies import MADDPGPolicy, adam_kwargs
 from sb3_rmarl.perturbations import LearnedAdversary, make_adversary_network, sample_truncated_normal
+from sb3_rmarl.rmarl.remedies import AdversaryPopulation, training_perturbation_scale
 
 
 class _ReverseGradient(th.autograd.Function):
@@ -32,6 +33,9 @@ class RMARLPolicy(MADDPGPolicy):
     :param adversary_learning_rate: Adam learning rate of the adversaries (``None``: the actors' rate).
     :param adversary_noise_std: if set, truncated-normal noise (this std, bounds ``[-1, 1]``) is added
         under the adversary's output before the clip to the ball, during training only.
+    :param clean_observation_prob: during training, each sample is left unperturbed with this probability.
+    :param random_radius: during training, each sample's perturbation is scaled by ``u ~ U(0, 1)``.
+    :param adversary_population: number of past adversary snapshots kept (:class:`AdversaryPopulation`).
     :param kwargs: :class:`MADDPGPolicy` arguments.
     """
 
@@ -42,12 +46,17 @@ class RMARLPolicy(MADDPGPolicy):
         adversary_net_arch: Sequence[int] = (64, 64),
         adversary_learning_rate: float | None = None,
         adversary_noise_std: float | None = None,
+        clean_observation_prob: float = 0.0,
+        random_radius: bool = False,
+        adversary_population: int = 0,
         **kwargs: Any,
     ):
         self.perturbation_radius = float(perturbation_radius)
         self.adversary_net_arch = [int(size) for size in adversary_net_arch]
         self.adversary_learning_rate = adversary_learning_rate
         self.adversary_noise_std = adversary_noise_std
+        self.clean_observation_prob, self.random_radius = float(clean_observation_prob), bool(random_radius)
+        self.adversary_population_size = int(adversary_population)
         super().__init__(*args, **kwargs)
 
     def _build(self, lr_schedule: Any) -> None:
@@ -58,23 +67,46 @@ class RMARLPolicy(MADDPGPolicy):
         learning_rate = self.adversary_learning_rate or lr_schedule(1)
         kwargs = adam_kwargs(self.optimizer_kwargs)
         self.adversary.optimizer = th.optim.Adam(self.adversary.parameters(), lr=learning_rate, **kwargs)
+        self.adversary_population = (
+            AdversaryPopulation(self.adversary, self.adversary_population_size)
+            if self.adversary_population_size > 0
+            else None
+        )
 
-    def perturbation_direction(self, obs: th.Tensor, target: bool = False) -> th.Tensor:
-        """``tanh(P(o))`` (plus training noise), each entry in ``[-1, 1]``: ``[batch, n_agents, obs]``."""
-        adversary = self.adversary_target if target else self.adversary
+    def perturbation_direction(
+        self, obs: th.Tensor, target: bool = False, network: th.nn.Module | None = None
+    ) -> th.Tensor:
+        """``tanh(P(o))`` (plus the training options), each entry in ``[-1, 1]``: ``[batch, n_agents, obs]``.
+
+        :param network: another adversary module to use (a population snapshot) instead of ``P``.
+        """
+        adversary = network if network is not None else (self.adversary_target if target else self.adversary)
         direction = th.tanh(adversary(obs.transpose(0, 1)).transpose(0, 1))
-        if self.adversary_noise_std is not None and self.training:
-            noise = sample_truncated_normal(direction.shape, self.adversary_noise_std, -1.0, 1.0).to(direction.device)
-            direction = (direction + noise).clamp(-1.0, 1.0)
+        if self.training:
+            if self.adversary_noise_std is not None:
+                noise = sample_truncated_normal(direction.shape, self.adversary_noise_std, -1.0, 1.0)
+                direction = (direction + noise.to(direction.device)).clamp(-1.0, 1.0)
+            scale = training_perturbation_scale(
+                direction.shape[0], self.clean_observation_prob, self.random_radius, direction.device
+            )
+            if scale is not None:
+                direction = direction * scale
         return direction
 
-    def perturb(self, obs: th.Tensor, target: bool = False, reverse_gradient: bool = False) -> th.Tensor:
+    def perturb(
+        self,
+        obs: th.Tensor,
+        target: bool = False,
+        reverse_gradient: bool = False,
+        network: th.nn.Module | None = None,
+    ) -> th.Tensor:
         """rho(o) = o + d * tanh(P(o)), inside the l_inf ball of radius d; padding untouched.
 
         :param reverse_gradient: negate the gradient reaching the adversary, so that the descent
             step of the actor loss is an ascent step of the adversary's (simultaneous GDA).
+        :param network: perturb with this adversary module (a population snapshot) instead.
         """
-        direction = self.perturbation_direction(obs, target)
+        direction = self.perturbation_direction(obs, target, network)
         if reverse_gradient:
             direction = _ReverseGradient.apply(direction)
         return obs + self.perturbation_radius * direction * self.actor.input_mask.transpose(0, 1)
@@ -95,5 +127,8 @@ class RMARLPolicy(MADDPGPolicy):
             adversary_net_arch=self.adversary_net_arch,
             adversary_learning_rate=self.adversary_learning_rate,
             adversary_noise_std=self.adversary_noise_std,
+            clean_observation_prob=self.clean_observation_prob,
+            random_radius=self.random_radius,
+            adversary_population=self.adversary_population_size,
         )
         return data

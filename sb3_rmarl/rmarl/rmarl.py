@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 from typing import Any, ClassVar
 
@@ -17,6 +18,7 @@ from sb3_rmarl.maddpg.policies import CriticContext
 from sb3_rmarl.perturbations import LearnedAdversary
 from sb3_rmarl.rmarl.fused_gda import FusedGDAStep, fused_gda_unsupported
 from sb3_rmarl.rmarl.policies import RMARLPolicy
+from sb3_rmarl.rmarl.remedies import RobustnessOptions, smoothness_delta, smoothness_penalty
 
 GDA_MODES = ("simultaneous", "alternating")
 GDA_BACKENDS = ("auto", "fused", "autograd")
@@ -68,6 +70,16 @@ class RMARL(MADDPG):
     :param adversary_net_arch: hidden sizes of each adversary P^i (paper: ``[64, 64]``, ReLU).
     :param adversary_noise_std: optional truncated-normal noise (this std, bounds ``[-1, 1]``) under
         the adversary's output during training, clipped to the ball (the authors' option; off by default).
+    :param clean_observation_prob: options against co-adaptation to the own adversary, all off by
+        default (:mod:`sb3_rmarl.rmarl.remedies`): the probability that a training sample is shown clean;
+    :param random_radius: scale each training sample's perturbation by ``u ~ U(0, 1)``;
+    :param adversary_population: keep this many past adversary snapshots (one every
+        ``adversary_snapshot_interval`` updates); each update the actors train against one drawn
+        uniformly from them and the current adversary;
+    :param adversary_snapshot_interval: updates between two snapshots;
+    :param smoothness_coef: weight of the SA-PPO-style smoothness term (the squared change of the
+        action distribution between ``o`` and a PGD worst case in the ball) in the actor loss;
+    :param smoothness_steps: PGD steps of that worst case (once per update).
     :param kwargs: every :class:`~sb3_rmarl.maddpg.MADDPG` argument.
     """
 
@@ -85,8 +97,22 @@ class RMARL(MADDPG):
         adversary_learning_rate: float | None = None,
         adversary_net_arch: list[int] | tuple[int, ...] = (64, 64),
         adversary_noise_std: float | None = None,
+        clean_observation_prob: float = 0.0,
+        random_radius: bool = False,
+        adversary_population: int = 0,
+        adversary_snapshot_interval: int = 10,
+        smoothness_coef: float = 0.0,
+        smoothness_steps: int = 3,
         **kwargs: Any,
     ):
+        self.robustness_options = RobustnessOptions(
+            clean_observation_prob,
+            random_radius,
+            adversary_population,
+            adversary_snapshot_interval,
+            smoothness_coef,
+            smoothness_steps,
+        )
         if isinstance(perturbation_radius, bool) or not isinstance(perturbation_radius, (int, float)):
             raise ValueError(f"perturbation_radius must be a number >= 0, got {perturbation_radius!r}")
         if not perturbation_radius >= 0:
@@ -113,13 +139,26 @@ class RMARL(MADDPG):
             "adversary_net_arch": [int(size) for size in adversary_net_arch],
             "adversary_learning_rate": adversary_learning_rate,
             "adversary_noise_std": adversary_noise_std,
+            "clean_observation_prob": self.robustness_options.clean_observation_prob,
+            "random_radius": self.robustness_options.random_radius,
+            "adversary_population": self.robustness_options.adversary_population,
         }
+        self._smoothness_delta: th.Tensor | None = None
         super().__init__(policy, env, **kwargs)
         self._init_kwargs.update(
-            self.adversary_settings, gda_steps=gda_steps, gda_mode=gda_mode, gda_backend=gda_backend
+            self.adversary_settings,
+            **self.robustness_options.to_dict(),
+            gda_steps=gda_steps,
+            gda_mode=gda_mode,
+            gda_backend=gda_backend,
         )
-        if gda_backend == "fused" and fused_gda_unsupported(self.policy) is not None:
-            raise ValueError(f"gda_backend='fused' does not support this policy: {fused_gda_unsupported(self.policy)}")
+        if gda_backend == "fused" and self._fused_unsupported() is not None:
+            raise ValueError(f"gda_backend='fused' does not support this policy: {self._fused_unsupported()}")
+
+    def _fused_unsupported(self) -> str | None:
+        if self.robustness_options.active:
+            return "an option against co-adaptation is on (they run the autograd GDA step)"
+        return fused_gda_unsupported(self.policy)
 
     def _policy_extra_kwargs(self) -> dict[str, Any]:
         return dict(self.adversary_settings)
@@ -129,7 +168,14 @@ class RMARL(MADDPG):
         self.adversary, self.adversary_target = self.policy.adversary, self.policy.adversary_target
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "adversary", "adversary_target", "_fused_gda"]
+        return [
+            *super()._excluded_save_params(),
+            "adversary",
+            "adversary_target",
+            "_fused_gda",
+            "robustness_options",
+            "_smoothness_delta",
+        ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
@@ -146,15 +192,17 @@ class RMARL(MADDPG):
         context: CriticContext,
         reverse_gradient: bool = False,
         regularize: bool = True,
+        opponent: th.nn.Module | None = None,
     ) -> tuple[th.Tensor, th.Tensor | None]:
         """Mean Q^i(x, a^i = pi^i(rho^i(o^i)), a^-i from the buffer) per agent, and the actor regulariser.
 
         ``context`` (:meth:`_gda_context`) holds what the frozen critics get from the true joint
         observation and the other agents' buffer actions: constant over the GDA loop, computed once.
         The regulariser is computed on a branch where the perturbation is detached, so that the
-        adversary's gradient is the gradient of the Q term alone (line 14).
+        adversary's gradient is the gradient of the Q term alone (line 14). ``opponent``: perturb with
+        this population snapshot instead of the current adversary.
         """
-        perturbed = self.policy.perturb(batch.observations, reverse_gradient=reverse_gradient)
+        perturbed = self.policy.perturb(batch.observations, reverse_gradient=reverse_gradient, network=opponent)
         own_actions = self.policy.to_actions(self.policy.actor_output(perturbed))
         q_values = self.policy.q_values_with_own_actions(context, own_actions)
         regularizer = None
@@ -173,8 +221,7 @@ class RMARL(MADDPG):
     ) -> tuple[th.Tensor, th.Tensor]:
         """Both players step on the gradients of one forward pass (eq. (4), lines 13-14)."""
         mean_q, regularizer = self._gda_forward(batch, context, reverse_gradient=True)
-        actor_loss = -mean_q + self.actor_regularization * regularizer
-        self._check_finite("GDA actor loss", actor_loss)
+        actor_loss = self._gda_actor_loss(batch, mean_q, regularizer)
         self.actor.optimizer.zero_grad(set_to_none=True)
         self.adversary.optimizer.zero_grad(set_to_none=True)
         # actor: grad of -Q + reg (descent = ascent on Q); adversary: reversed grad of -Q = grad of +Q
@@ -190,8 +237,33 @@ class RMARL(MADDPG):
         self.adversary.requires_grad_(False)
         mean_q, regularizer = self._gda_forward(batch, context)
         self.adversary.requires_grad_(True)
+        actor_loss = self._gda_actor_loss(batch, mean_q, regularizer)
+        self._optimizer_step(self.actor, actor_loss.sum())
+        self.actor.requires_grad_(False)
+        adversary_q, _ = self._gda_forward(batch, context, regularize=False)
+        self.actor.requires_grad_(True)
+        self._check_finite("GDA adversary loss", adversary_q)
+        self._optimizer_step(self.adversary, adversary_q.sum())
+        return actor_loss.detach(), mean_q.detach()
+
+    def _gda_actor_loss(
+        self, batch: MultiAgentReplayBufferSamples, mean_q: th.Tensor, regularizer: th.Tensor
+    ) -> th.Tensor:
+        """Line 13's actor loss per agent: ``-Q + 1e-3 * mean(logits^2)`` (+ the smoothness term when on)."""
         actor_loss = -mean_q + self.actor_regularization * regularizer
+        if self._smoothness_delta is not None:
+            penalty = smoothness_penalty(self.policy, batch.observations, self._smoothness_delta)
+            actor_loss = actor_loss + self.robustness_options.smoothness_coef * penalty
         self._check_finite("GDA actor loss", actor_loss)
+        return actor_loss
+
+    def _population_gda_step(
+        self, batch: MultiAgentReplayBufferSamples, context: CriticContext, opponent: th.nn.Module
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """The actors step against a drawn past adversary, then the current adversary against the
+        refreshed actors (its own ascent on line 14 goes on, whatever the actors faced)."""
+        mean_q, regularizer = self._gda_forward(batch, context, opponent=opponent)
+        actor_loss = self._gda_actor_loss(batch, mean_q, regularizer)
         self._optimizer_step(self.actor, actor_loss.sum())
         self.actor.requires_grad_(False)
         adversary_q, _ = self._gda_forward(batch, context, regularize=False)
@@ -202,7 +274,7 @@ class RMARL(MADDPG):
 
     def _fused_gda_step(self) -> FusedGDAStep | None:
         """The fused GDA step for the current policy, or ``None`` where the autograd reference runs."""
-        if self.gda_backend == "autograd" or fused_gda_unsupported(self.policy) is not None:
+        if self.gda_backend == "autograd" or self._fused_unsupported() is not None:
             return None
         if self._fused_gda is None or self._fused_gda.policy is not self.policy:
             self._fused_gda = FusedGDAStep(self.policy, self.actor_regularization)
@@ -244,11 +316,24 @@ class RMARL(MADDPG):
         if fused is not None:
             return self._fused_policy_update(fused, batch)
         gda_step = self._simultaneous_gda_step if self.gda_mode == "simultaneous" else self._alternating_gda_step
+        options, population = self.robustness_options, self.policy.adversary_population
+        opponent = population.draw() if population is not None else None
+        if opponent is not None:
+            gda_step = functools.partial(self._population_gda_step, opponent=opponent)
+        if options.smoothness_coef > 0:  # the worst case of this minibatch, for the whole GDA loop
+            self._smoothness_delta = smoothness_delta(
+                self.policy, batch.observations, self.perturbation_radius, options.smoothness_steps
+            )
         context = self._gda_context(batch)
         first_q = None
-        for _ in range(self.gda_steps):
-            actor_loss, mean_q = gda_step(batch, context)
-            first_q = mean_q if first_q is None else first_q
+        try:
+            for _ in range(self.gda_steps):
+                actor_loss, mean_q = gda_step(batch, context)
+                first_q = mean_q if first_q is None else first_q
+        finally:
+            self._smoothness_delta = None
+        if population is not None and (self._n_updates + 1) % options.adversary_snapshot_interval == 0:
+            population.add(self.adversary)
         return {"actor_loss": actor_loss, "q_value": mean_q, "q_value_first_gda_step": first_q}
 
     def _update_targets(self) -> None:

@@ -64,3 +64,17 @@ variants:
     gda_mode: alternating
   noisy_adversary:  # the authors' option: truncated-normal noise (std 0.5) under the adversary's output
     adversary_noise_std: 0.5
+  # Options against co-adaptation to the own adversary (sb3_rmarl/rmarl/remedies.py); values not tuned yet.
+  clean_mix:  # half the training samples clean
+    clean_observation_prob: 0.5
+  random_radius:  # each sample's perturbation scaled by u ~ U(0, 1)
+    random_radius: true
+  league:  # actors face one of the 10 newest snapshots (one per 50 updates) or the current adversary
+    adversary_population: 10
+    adversary_snapshot_interval: 50
+  stochastic:  # noise under the adversary and a random radius
+    adversary_noise_std: 0.5
+    random_radius: true
+  smooth:  # SA-PPO-style smoothness of the actors inside the ball (3 PGD steps per update)
+    smoothness_coef: 1.0
+    smoothness_steps: 3

@@ -1,0 +1,147 @@
+"""Options of RMARL against co-adaptation to its own adversary.
+
+A faithful RMARL run is best under the one deterministic adversary it trained with, and no better
+(or worse) than MADDPG under attacks it never saw: the actor learns to decode a single perturbation
+pattern. Each option below attacks one cause; all are off by default (the paper's algorithm), each
+is a constructor argument of :class:`~sb3_rmarl.rmarl.RMARL` and a YAML variant (``rmarl.yml``):
+
+- ``clean_observation_prob``: each training sample is shown clean with this probability (the actor
+  cannot rely on the perturbation being there; the adversary gets no gradient from those samples).
+- ``random_radius``: each training sample's perturbation is scaled by ``u ~ U(0, 1)`` (a random
+  radius in ``[0, d]``), so its size carries no information.
+- ``adversary_population``: keep that many past adversary snapshots (one every
+  ``adversary_snapshot_interval`` updates) and, per update, let the actors train against one drawn
+  uniformly from the snapshots and the current adversary (league style); the current adversary keeps
+  training against the actors.
+- ``smoothness_coef``: an SA-PPO-style regulariser: the squared change of the actor's (noise-free)
+  action distribution between ``o`` and ``o + delta``, ``delta`` the worst case in the ball found by
+  ``smoothness_steps`` PGD steps once per update, added to every GDA step's actor loss.
+
+With ``adversary_noise_std`` (noise under the adversary's output, the authors' option) these make the
+"stochastic adversary". They act inside the updates (the policy's training mode), as that noise does;
+rollouts act on the current adversary's perturbation. Any of them runs the autograd GDA step.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import torch as th
+from torch import nn
+
+
+@dataclass(frozen=True)
+class RobustnessOptions:
+    """The anti-co-adaptation options of RMARL (see the module doc); the defaults are the paper's algorithm."""
+
+    clean_observation_prob: float = 0.0
+    random_radius: bool = False
+    adversary_population: int = 0
+    adversary_snapshot_interval: int = 10
+    smoothness_coef: float = 0.0
+    smoothness_steps: int = 3
+
+    def __post_init__(self) -> None:
+        probability = self.clean_observation_prob
+        if isinstance(probability, bool) or not isinstance(probability, (int, float)) or not 0 <= probability <= 1:
+            raise ValueError(f"clean_observation_prob must be a probability in [0, 1], got {probability!r}")
+        if not isinstance(self.random_radius, bool):
+            raise ValueError(f"random_radius must be True or False, got {self.random_radius!r}")
+        for name in ("adversary_population", "adversary_snapshot_interval", "smoothness_steps"):
+            value = getattr(self, name)
+            minimum = 0 if name == "adversary_population" else 1
+            if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+                raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+        coef = self.smoothness_coef
+        if isinstance(coef, bool) or not isinstance(coef, (int, float)) or not coef >= 0:
+            raise ValueError(f"smoothness_coef must be a number >= 0, got {coef!r}")
+
+    @property
+    def active(self) -> bool:
+        """Whether any option departs from the paper's algorithm."""
+        return (
+            self.clean_observation_prob > 0
+            or self.random_radius
+            or self.adversary_population > 0
+            or self.smoothness_coef > 0
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def training_perturbation_scale(
+    batch_size: int, clean_observation_prob: float, random_radius: bool, device: th.device
+) -> th.Tensor | None:
+    """Per-sample factor ``[batch, 1, 1]`` on the perturbation direction: 0 for a clean sample, ``u`` for a
+    random radius; ``None`` when neither option is on (the paper's perturbation, untouched)."""
+    if clean_observation_prob <= 0 and not random_radius:
+        return None
+    scale = th.ones(batch_size, 1, 1, device=device)
+    if random_radius:
+        scale = th.rand(batch_size, 1, 1, device=device)
+    if clean_observation_prob > 0:
+        scale = scale * (th.rand(batch_size, 1, 1, device=device) >= clean_observation_prob)
+    return scale
+
+
+class AdversaryPopulation(nn.Module):
+    """Past snapshots of the adversaries, in a ring of ``size`` slots (saved with the policy).
+
+    The slots are allocated up front so that a checkpoint's tensors always have the same names and
+    shapes; ``filled`` says how many hold a snapshot.
+
+    :param adversary: the adversaries (one batched module); its architecture is copied.
+    :param size: number of snapshots kept.
+    """
+
+    def __init__(self, adversary: nn.Module, size: int):
+        super().__init__()
+        self.snapshots = nn.ModuleList(copy.deepcopy(adversary).requires_grad_(False) for _ in range(size))
+        self.register_buffer("filled", th.zeros((), dtype=th.long))
+        self.register_buffer("next_slot", th.zeros((), dtype=th.long))
+
+    def add(self, adversary: nn.Module) -> None:
+        """Copy the current adversaries into the next slot (the oldest snapshot goes first)."""
+        slot = int(self.next_slot)
+        self.snapshots[slot].load_state_dict(adversary.state_dict())
+        self.next_slot.fill_((slot + 1) % len(self.snapshots))
+        self.filled.fill_(min(int(self.filled) + 1, len(self.snapshots)))
+
+    def draw(self) -> nn.Module | None:
+        """One of the snapshots or (``None``) the current adversary, uniformly."""
+        choice = int(th.randint(int(self.filled) + 1, ()))
+        return None if choice == int(self.filled) else self.snapshots[choice]
+
+
+def smoothness_delta(policy: Any, obs: th.Tensor, radius: float, steps: int) -> th.Tensor:
+    """The worst-case ``delta`` (l_inf ball of ``radius``, padding untouched) for the actor's smoothness:
+    ``steps`` signed-gradient ascent steps (step ``2.5 * radius / steps``) on the squared change of the
+    action distribution, from a uniform random start. Computed without touching any gradient."""
+    mask = policy.actor.input_mask.transpose(0, 1)
+    with th.no_grad():
+        reference = policy.action_probabilities(policy.actor_output(obs))
+    delta = (th.rand_like(obs) * 2 - 1) * radius * mask
+    step_size = 2.5 * radius / steps
+    actor_grads_enabled = [parameter.requires_grad for parameter in policy.actor.parameters()]
+    policy.actor.requires_grad_(False)
+    try:
+        for _ in range(steps):
+            delta.requires_grad_(True)
+            change = policy.action_probabilities(policy.actor_output(obs + delta)) - reference
+            (gradient,) = th.autograd.grad(change.pow(2).sum(), delta)
+            with th.no_grad():
+                delta = ((delta + step_size * gradient.sign()).clamp(-radius, radius) * mask).detach()
+    finally:
+        for parameter, enabled in zip(policy.actor.parameters(), actor_grads_enabled):
+            parameter.requires_grad_(enabled)
+    return delta
+
+
+def smoothness_penalty(policy: Any, obs: th.Tensor, delta: th.Tensor) -> th.Tensor:
+    """Per-agent mean squared change of the action distribution between ``o`` and ``o + delta``: ``[n_agents]``."""
+    clean = policy.action_probabilities(policy.actor_output(obs))
+    shifted = policy.action_probabilities(policy.actor_output(obs + delta))
+    return (shifted - clean).pow(2).sum(dim=-1).mean(dim=0)

@@ -1,0 +1,206 @@
+"""RMARL's options against co-adaptation to its own adversary (sb3_rmarl.rmarl.remedies)."""
+
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_rmarl import RMARL
+from sb3_rmarl.common.resume import load_run_state, save_run_state
+from sb3_rmarl.rmarl.remedies import AdversaryPopulation, smoothness_delta, smoothness_penalty
+from sb3_rmarl.wrappers import make_marl_env
+
+TINY = {
+    "learning_starts": 100,
+    "batch_size": 32,
+    "train_freq": 25,
+    "buffer_size": 5000,
+    "gda_steps": 3,
+    "policy_kwargs": {"net_arch": [16]},
+    "adversary_net_arch": [16],
+}
+
+
+def make_model(env_id="simple_spread_v3", **options):
+    return RMARL("MlpPolicy", make_marl_env(env_id, seed=0), seed=0, **TINY, **options)
+
+
+def input_mask(model):
+    """``[1, n_agents, max_obs_dim]``: 1 on real observation entries, 0 on padding."""
+    return model.policy.actor.input_mask.transpose(0, 1)
+
+
+def observations(model, n=256):
+    return th.randn(n, model.layout.n_agents, model.layout.max_obs_dim) * th.as_tensor(model.layout.obs_mask())
+
+
+def test_with_every_option_off_the_perturbation_is_the_papers():
+    model = make_model()
+    obs = observations(model)
+    model.policy.set_training_mode(True)
+    expected = obs + th.tanh(model.adversary(obs.transpose(0, 1)).transpose(0, 1)) * input_mask(model)
+    assert th.equal(model.policy.perturb(obs), expected)
+    assert not model.robustness_options.active and model._fused_gda_step() is not None
+
+
+def test_clean_observations_are_shown_with_their_probability_during_training_only():
+    model = make_model(clean_observation_prob=0.3)
+    obs = observations(model, 20_000)
+    model.policy.set_training_mode(True)
+    changed = (model.policy.perturb(obs) != obs).flatten(1).any(dim=1).float().mean()
+    assert 0.67 < float(changed) < 0.73
+    model.policy.set_training_mode(False)  # rollouts and tests: the adversary's perturbation, every sample
+    assert bool((model.policy.perturb(obs) != obs).flatten(1).any(dim=1).all())
+
+
+def test_always_clean_training_leaves_the_adversary_without_gradient():
+    model = make_model(clean_observation_prob=1.0)
+    adversary_before = [p.detach().clone() for p in model.adversary.parameters()]
+    actor_before = [p.detach().clone() for p in model.actor.parameters()]
+    model.learn(400)
+    assert model._n_updates > 0
+    assert all(th.equal(a, b) for a, b in zip(adversary_before, model.adversary.parameters()))
+    assert not all(th.equal(a, b) for a, b in zip(actor_before, model.actor.parameters()))
+
+
+def test_random_radius_scales_each_sample_inside_the_ball():
+    model = make_model(random_radius=True, perturbation_radius=0.5)
+    obs = observations(model, 4000)
+    model.policy.set_training_mode(True)
+    with th.no_grad():
+        size = (model.policy.perturb(obs) - obs).abs().flatten(1).amax(dim=1)
+    assert float(size.max()) <= 0.5 + 1e-6
+    # sizes spread over [0, d] instead of sitting near d: quartiles of u * max|tanh(P(o))|
+    assert float(size.quantile(0.25)) < 0.2 and float(size.quantile(0.75)) > 0.2
+
+
+def test_population_keeps_snapshots_in_a_ring_and_draws_uniformly():
+    model = make_model()
+    population = AdversaryPopulation(model.adversary, size=2)
+    assert population.draw() is None  # empty: only the current adversary
+    states = []
+    for value in (0.1, 0.2, 0.3):
+        with th.no_grad():
+            for parameter in model.adversary.parameters():
+                parameter.fill_(value)
+        population.add(model.adversary)
+        states.append(value)
+    assert int(population.filled) == 2 and int(population.next_slot) == 1
+    # slot 0 was overwritten by the third snapshot, slot 1 holds the second
+    assert all(bool((p == 0.3).all()) for p in population.snapshots[0].parameters())
+    assert all(bool((p == 0.2).all()) for p in population.snapshots[1].parameters())
+    th.manual_seed(0)
+    draws = [population.draw() for _ in range(3000)]
+    counts = [sum(d is None for d in draws), sum(d is population.snapshots[0] for d in draws)]
+    assert all(900 < count < 1100 for count in counts)
+    assert not any(p.requires_grad for p in population.snapshots.parameters())
+
+
+def test_the_actors_face_the_drawn_snapshot_and_the_snapshots_stay_frozen():
+    model = make_model(adversary_population=3, adversary_snapshot_interval=2)
+    model.learn(600)  # 20 updates: 10 snapshots taken, the 3 newest kept
+    population = model.policy.adversary_population
+    assert int(population.filled) == 3
+    snapshot = population.snapshots[0]
+    obs = observations(model)
+    model.policy.set_training_mode(False)
+    expected = obs + th.tanh(snapshot(obs.transpose(0, 1)).transpose(0, 1)) * input_mask(model)
+    assert th.equal(model.policy.perturb(obs, network=snapshot), expected)
+    frozen = [p.detach().clone() for p in population.snapshots.parameters()]
+    batch = model.replay_buffer.sample(32)
+    model._population_gda_step(batch, model._gda_context(batch), snapshot)
+    assert all(th.equal(a, b) for a, b in zip(frozen, population.snapshots.parameters()))
+
+
+def test_smoothness_worst_case_stays_in_the_ball_and_beats_a_random_one():
+    model = make_model("simple_speaker_listener_v4")  # padded observations (speaker 3, listener 11)
+    obs = observations(model, 512)
+    th.manual_seed(1)
+    delta = smoothness_delta(model.policy, obs, radius=0.5, steps=5)
+    assert float(delta.abs().max()) <= 0.5 + 1e-6
+    assert bool((delta * (1 - input_mask(model)) == 0).all())  # padding untouched
+    random_delta = (th.rand_like(obs) * 2 - 1) * 0.5 * input_mask(model)
+    with th.no_grad():
+        worst, random = (
+            smoothness_penalty(model.policy, obs, delta),
+            smoothness_penalty(model.policy, obs, random_delta),
+        )
+    assert bool((worst > random).all())
+    assert all(p.grad is None for p in model.actor.parameters())  # finding it touched no gradient
+
+
+def test_the_smoothness_term_trains_the_actors_only():
+    model = make_model(smoothness_coef=1.0)
+    obs = observations(model, 64)
+    penalty = smoothness_penalty(model.policy, obs, smoothness_delta(model.policy, obs, 1.0, 3)).sum()
+    actor_grads = th.autograd.grad(penalty, list(model.actor.parameters()), allow_unused=True)
+    adversary_grads = th.autograd.grad(penalty, list(model.adversary.parameters()), allow_unused=True)
+    assert any(grad is not None and bool(grad.abs().sum() > 0) for grad in actor_grads)
+    assert all(grad is None for grad in adversary_grads)
+
+
+ALL_OPTIONS = {
+    "clean_observation_prob": 0.3,
+    "random_radius": True,
+    "adversary_population": 2,
+    "adversary_snapshot_interval": 2,
+    "smoothness_coef": 0.5,
+    "adversary_noise_std": 0.5,
+}
+
+
+def test_a_run_with_every_option_resumes_bit_identically(tmp_path):
+    uninterrupted = make_model(**ALL_OPTIONS)
+    uninterrupted.learn(500)
+    stopped = make_model(**ALL_OPTIONS)
+    stopped.learn(250)
+    save_run_state(stopped, tmp_path / "run_state")
+    resumed = load_run_state(tmp_path / "run_state", env=make_marl_env("simple_spread_v3"))
+    resumed.learn(250, reset_num_timesteps=False)
+    expected, got = uninterrupted.policy.state_dict(), resumed.policy.state_dict()
+    assert int(got["adversary_population.filled"]) == 2
+    assert expected.keys() == got.keys() and all(th.equal(expected[key], got[key]) for key in expected)
+
+
+def test_every_option_survives_save_and_load(tmp_path):
+    model = make_model(**ALL_OPTIONS)
+    model.learn(300)
+    model.save(tmp_path / "model.zip")
+    loaded = RMARL.load(tmp_path / "model.zip")
+    assert loaded.robustness_options == model.robustness_options
+    assert loaded.policy.adversary_population is not None
+    saved, restored = model.policy.state_dict(), loaded.policy.state_dict()
+    assert all(th.equal(saved[key], restored[key]) for key in saved)
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"clean_observation_prob": 1.5}, "clean_observation_prob must be a probability in"),
+        ({"random_radius": "yes"}, "random_radius must be True or False"),
+        ({"adversary_population": -1}, "adversary_population must be an integer >= 0"),
+        ({"adversary_snapshot_interval": 0}, "adversary_snapshot_interval must be an integer >= 1"),
+        ({"smoothness_coef": -0.1}, "smoothness_coef must be a number >= 0"),
+        ({"smoothness_steps": 0}, "smoothness_steps must be an integer >= 1"),
+        ({"smoothness_coef": 0.1, "gda_backend": "fused"}, "gda_backend='fused' does not support"),
+    ],
+)
+def test_bad_options_fail_in_one_line(options, message):
+    with pytest.raises(ValueError, match=message):
+        RMARL("MlpPolicy", make_marl_env("simple_spread_v3"), **options)
+
+
+def test_every_option_has_a_yaml_variant():
+    from sb3_rmarl.zoo.config import load_hyperparams
+
+    variants = {
+        "clean_mix": "clean_observation_prob",
+        "random_radius": "random_radius",
+        "league": "adversary_population",
+        "smooth": "smoothness_coef",
+        "stochastic": "adversary_noise_std",
+    }
+    for variant, option in variants.items():
+        hyperparams = load_hyperparams("rmarl", "simple_spread_v3", variant=variant)
+        assert hyperparams[option] not in (None, 0, 0.0, False), variant
+        make_model(**{key: value for key, value in hyperparams.items() if key == option})
+    assert np.isclose(load_hyperparams("rmarl", "simple_spread_v3")["perturbation_radius"], 1.0)
