@@ -11,6 +11,8 @@
 2. ``torch.profiler`` over ``--updates`` RMARL ``train`` calls (batch 1024, 20 GDA steps) per GDA
    backend: self CPU time per operator category (matrix products, elementwise, reductions, the Adam
    step, the rest) and the top operators.
+3. The env step's layers, interleaved on random actions: mpe2's own ``parallel_env``, the project's
+   joint-env wrapper around it (SuperSuit padding, action checks), and the VecEnv with Monitor.
 
 Writes ``benchmarks/results/profile.json`` and ``profile.md``.
 """
@@ -22,6 +24,7 @@ import functools
 import time
 
 import common  # benchmarks/common.py, next to this script
+import numpy as np
 from torch.profiler import ProfilerActivity, profile
 
 from sb3_rmarl import MADDPG, RMARL
@@ -102,6 +105,37 @@ def timed_learn(algo, steps: int, learning_starts: int, device: str) -> dict[str
     return spent
 
 
+def env_layers(steps: int = 3_000) -> dict[str, float]:
+    """Median microseconds of one step of each layer of the env stack (random continuous actions)."""
+    from mpe2 import simple_spread_v3
+
+    from sb3_rmarl.wrappers.factory import make_joint_env
+
+    parallel = simple_spread_v3.parallel_env(continuous_actions=True)
+    parallel.reset(seed=0)
+    joint = make_joint_env("simple_spread_v3")
+    joint.reset(seed=0)
+    vec_env = make_marl_env("simple_spread_v3", seed=0)
+    vec_env.reset()
+    actions = np.random.default_rng(0).random((steps, 1, len(parallel.possible_agents), 5)).astype(np.float32)
+    times: dict[str, list[float]] = {"mpe2 parallel_env": [], "joint env (padding, checks)": [], "VecEnv + Monitor": []}
+    for action in actions:
+        start = time.perf_counter()
+        _, _, terminations, truncations, _ = parallel.step(dict(zip(parallel.possible_agents, action[0])))
+        if any(terminations.values()) or any(truncations.values()):
+            parallel.reset()
+        times["mpe2 parallel_env"].append(time.perf_counter() - start)
+        start = time.perf_counter()
+        _, _, terminated, truncated, _ = joint.step(action[0])
+        if terminated or truncated:
+            joint.reset()
+        times["joint env (padding, checks)"].append(time.perf_counter() - start)
+        start = time.perf_counter()
+        vec_env.step(action)  # resets by itself
+        times["VecEnv + Monitor"].append(time.perf_counter() - start)
+    return {name: 1e6 * float(np.median(samples)) for name, samples in times.items()}
+
+
 def profile_updates(backend: str, updates: int, device: str) -> dict:
     """Self CPU time by operator and by category over ``updates`` RMARL train calls."""
     filler = MADDPG("MlpPolicy", make_marl_env("simple_spread_v3", seed=0), seed=0, learning_starts=10**9)
@@ -145,6 +179,7 @@ def main() -> None:
         for name, algo in (("MADDPG", MADDPG), ("RMARL", RMARL))
     }
     updates = {backend: profile_updates(backend, args.updates, args.device) for backend in ("fused", "autograd")}
+    layers = env_layers()
     meta = common.finish(meta)
     updates_done = args.steps // 100 - args.learning_starts // 100
     table = [
@@ -199,7 +234,16 @@ def main() -> None:
             f"| `{op['op']}` | {op['ms_per_update']:.2f} | {op['calls_per_update']:.0f} |"
             for op in updates[backend]["top_ops"]
         ]
-    common.write("profile", meta, {"learn_seconds": runs, "update_profiles": updates}, table)
+    table += [
+        "",
+        "## 3. One env step, layer by layer (random actions, median us; each layer includes the ones above it)",
+        "",
+        "| layer | us / step |",
+        "|---|---|",
+    ]
+    table += [f"| {name} | {us:.0f} |" for name, us in layers.items()]
+    data = {"learn_seconds": runs, "update_profiles": updates, "env_layers_us": layers}
+    common.write("profile", meta, data, table)
 
 
 if __name__ == "__main__":
