@@ -107,7 +107,7 @@ def test_the_actors_face_the_drawn_snapshot_and_the_snapshots_stay_frozen():
     assert th.equal(model.policy.perturb(obs, network=snapshot), expected)
     frozen = [p.detach().clone() for p in population.snapshots.parameters()]
     batch = model.replay_buffer.sample(32)
-    model._population_gda_step(batch, model._gda_context(batch), snapshot)
+    model._alternating_gda_step(batch, model._gda_context(batch), opponent=snapshot)
     assert all(th.equal(a, b) for a, b in zip(frozen, population.snapshots.parameters()))
 
 

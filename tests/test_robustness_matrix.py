@@ -37,8 +37,8 @@ def test_the_transfer_attack_needs_two_seeds():
 def test_variants_are_named_option_sets_of_the_yaml():
     assert load_hyperparams("rmarl", "simple_spread_v3", variant="alternating")["gda_mode"] == "alternating"
     assert load_hyperparams("rmarl", "simple_spread_v3")["gda_mode"] == "simultaneous"
-    with pytest.raises(ValueError, match="rmarl has no variant 'league'"):
-        load_hyperparams("rmarl", "simple_spread_v3", variant="league")
+    with pytest.raises(ValueError, match="rmarl has no variant 'galaxy'"):
+        load_hyperparams("rmarl", "simple_spread_v3", variant="galaxy")
 
 
 def test_robustness_matrix_end_to_end(tmp_path):

@@ -203,6 +203,13 @@ def plot_learning_curves(output: Path, env_ids: list[str], algos: list[str], see
         scale = "paper scale" if has_paper_scale(env_id) else "mpe2 team sum"
         axis.set(xlabel="training episodes", ylabel=f"mean episode reward ({scale})", title=env_id)
         axis.legend(fontsize=7)
+    return save_figure(figure, path)
+
+
+def save_figure(figure: Any, path: Path) -> Path:
+    """Write a matplotlib figure as PNG (folders created) and free it."""
+    import matplotlib.pyplot as plt
+
     figure.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(path, dpi=110)

@@ -25,6 +25,7 @@ import numpy as np
 
 from sb3_rmarl.zoo import grid
 from sb3_rmarl.zoo.config import HYPERPARAMS_DIR, algorithm_class, check_env_id, load_hyperparams
+from sb3_rmarl.zoo.paper_report import save_figure
 from sb3_rmarl.zoo.reproduce import PAPER_BUDGET_STEPS, train_run
 
 ATTACKS = ("clean", "noise", "uniform", "pgd-critic", "pgd-action", "learned", "chi-own", "chi-transfer")
@@ -302,11 +303,7 @@ def plot_matrix(summary: dict[str, Any], path: Path) -> Path:
         axis.set_xticks(np.arange(len(ATTACKS)) + 0.4 - width / 2, [ATTACK_LABELS[a] for a in ATTACKS], rotation=15)
         axis.set(ylabel="test team reward (mpe2 scale)", title=f"{env_id}: robustness under unseen attacks")
         axis.legend(fontsize=8)
-    figure.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
-    return path
+    return save_figure(figure, path)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -51,7 +51,12 @@ def make_perturbation(config: dict[str, Any] | Perturbation, layout: AgentLayout
                 raise ValueError(f"adversary {path!r} was trained for another team: {adversary.layout.to_dict()}")
             # it perturbs observations only: adopt this team's action mode
             return LearnedAdversary(
-                layout, adversary.network, adversary.radius, adversary.net_arch, adversary.activation_fn, adversary.agents
+                layout,
+                adversary.network,
+                adversary.radius,
+                adversary.net_arch,
+                adversary.activation_fn,
+                adversary.agents,
             )
         valid = {"net_arch", "activation_fn", "radius", "agents"}
         unknown = sorted(set(settings) - valid)

@@ -231,11 +231,15 @@ class RMARL(MADDPG):
         return actor_loss.detach(), mean_q.detach()
 
     def _alternating_gda_step(
-        self, batch: MultiAgentReplayBufferSamples, context: CriticContext
+        self, batch: MultiAgentReplayBufferSamples, context: CriticContext, opponent: th.nn.Module | None = None
     ) -> tuple[th.Tensor, th.Tensor]:
-        """The authors' order: an actor step, then an adversary step against the refreshed actor."""
+        """The authors' order: an actor step, then an adversary step against the refreshed actor.
+
+        With ``opponent`` (a population snapshot) the actor steps against that past adversary; the
+        current adversary's own ascent (line 14) goes on against the refreshed actor all the same.
+        """
         self.adversary.requires_grad_(False)
-        mean_q, regularizer = self._gda_forward(batch, context)
+        mean_q, regularizer = self._gda_forward(batch, context, opponent=opponent)
         self.adversary.requires_grad_(True)
         actor_loss = self._gda_actor_loss(batch, mean_q, regularizer)
         self._optimizer_step(self.actor, actor_loss.sum())
@@ -256,21 +260,6 @@ class RMARL(MADDPG):
             actor_loss = actor_loss + self.robustness_options.smoothness_coef * penalty
         self._check_finite("GDA actor loss", actor_loss)
         return actor_loss
-
-    def _population_gda_step(
-        self, batch: MultiAgentReplayBufferSamples, context: CriticContext, opponent: th.nn.Module
-    ) -> tuple[th.Tensor, th.Tensor]:
-        """The actors step against a drawn past adversary, then the current adversary against the
-        refreshed actors (its own ascent on line 14 goes on, whatever the actors faced)."""
-        mean_q, regularizer = self._gda_forward(batch, context, opponent=opponent)
-        actor_loss = self._gda_actor_loss(batch, mean_q, regularizer)
-        self._optimizer_step(self.actor, actor_loss.sum())
-        self.actor.requires_grad_(False)
-        adversary_q, _ = self._gda_forward(batch, context, regularize=False)
-        self.actor.requires_grad_(True)
-        self._check_finite("GDA adversary loss", adversary_q)
-        self._optimizer_step(self.adversary, adversary_q.sum())
-        return actor_loss.detach(), mean_q.detach()
 
     def _fused_gda_step(self) -> FusedGDAStep | None:
         """The fused GDA step for the current policy, or ``None`` where the autograd reference runs."""
@@ -319,7 +308,7 @@ class RMARL(MADDPG):
         options, population = self.robustness_options, self.policy.adversary_population
         opponent = population.draw() if population is not None else None
         if opponent is not None:
-            gda_step = functools.partial(self._population_gda_step, opponent=opponent)
+            gda_step = functools.partial(self._alternating_gda_step, opponent=opponent)
         if options.smoothness_coef > 0:  # the worst case of this minibatch, for the whole GDA loop
             self._smoothness_delta = smoothness_delta(
                 self.policy, batch.observations, self.perturbation_radius, options.smoothness_steps
