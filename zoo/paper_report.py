@@ -138,6 +138,8 @@ def to_markdown(summary: dict[str, Any], algos: list[str], settings: dict[str, A
         f"seeds: {settings['seeds']}.",
         "Cells: ours (paper). Table II: mean over seeds +- std over seeds. Tables III/IV: mean and std over all "
         "test episodes of all seeds. Paper scale = the openai/maddpg figure (see sb3_rmarl/common/reward_scale.py).",
+        "Table III's rows without a suffix are the clean models tested clean (the paper's no-perturbation "
+        "reference); 'RMARL (clean)' is RMARL tested clean (not in the paper: its clean cost).",
         "",
     ]
     for table, rows in table_rows(algos).items():
