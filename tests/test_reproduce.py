@@ -121,6 +121,14 @@ def test_a_rerun_with_other_settings_is_refused(tmp_path):
     assert changed.returncode == 2
     assert "holds a grid made with other settings (deterministic: False -> True)" in changed.stderr
     assert "Traceback" not in changed.stderr
+    # an edited YAML would mix runs of two configurations: refused, naming the run and the key
+    rmarl_yaml = yaml_dir / "rmarl.yml"
+    rmarl_yaml.write_text(rmarl_yaml.read_text().replace("batch_size: 32", "batch_size: 64"))
+    edited = run(reproduce_command(yaml_dir, output, "--algos", "rmarl"))
+    assert edited.returncode == 2
+    assert "train:simple_spread_v3/rmarl_adversary_s0 was trained with other hyperparameters (changed: batch_size)" in (
+        edited.stderr
+    )
 
 
 @pytest.mark.parametrize(

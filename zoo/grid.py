@@ -247,6 +247,31 @@ def check_settings_file(output: Path, shared: dict[str, Any]) -> None:
         write_json(path, shared)
 
 
+def accumulated_wall_time(report: Path, start: float) -> float:
+    """Seconds of every invocation of a grid: the report's earlier total plus this one's since ``start``."""
+    earlier = json.loads(report.read_text()).get("wall_time_s", 0.0) if report.is_file() else 0.0
+    return float(earlier) + time.perf_counter() - start
+
+
+def check_trained_with(runs: list[tuple[str, Path, dict[str, Any]]]) -> None:
+    """Refuse a rerun whose hyperparameters differ from those a finished training was run with.
+
+    :param runs: ``(job key, the run's config.yml, the hyperparameters it would get now)`` of the
+        finished trainings.
+    """
+    import yaml
+
+    for key, config_path, expected in runs:
+        recorded = yaml.safe_load(config_path.read_text()) if config_path.is_file() else None
+        expected = yaml.safe_load(yaml.safe_dump(expected))  # the same normalisation as the file
+        if recorded != expected:
+            changed = sorted(k for k in {**(recorded or {}), **expected} if (recorded or {}).get(k) != expected.get(k))
+            raise ValueError(
+                f"{key} was trained with other hyperparameters (changed: {', '.join(changed)}); "
+                "rerun with the same settings and YAML files, or give another -o"
+            )
+
+
 def execute_grid(name: str, jobs: list[Any], settings: Any, args: Any) -> tuple[list[str], int]:
     """Run the missing jobs of ``jobs`` with a progress bar; returns (failures, stopping signal or 0)."""
     output = Path(settings.output)

@@ -23,7 +23,7 @@ import json
 import shutil
 import time
 from collections.abc import Iterable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -91,7 +91,6 @@ class Settings:
     deterministic: bool = False
     yaml_dir: str = ""
     threads: int = 1
-    hyperparams_hash: dict[str, str] = field(default_factory=dict)
 
     def timesteps(self, hyperparams: dict[str, Any]) -> int:
         if self.budget == "paper":
@@ -345,14 +344,7 @@ def check_arguments(args: argparse.Namespace) -> tuple[list[str], list[str], lis
     for algo in PAPER_ALGOS:
         if not settings.yaml_path(algo).is_file():
             raise ValueError(f"--yaml-dir: {str(settings.yaml_path(algo))!r} does not exist")
-        settings.hyperparams_hash[algo] = _file_hash(settings.yaml_path(algo))
     return env_ids, list(args.algos), list(args.seeds), settings
-
-
-def _file_hash(path: Path) -> str:
-    import hashlib
-
-    return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
 
 
 def check_grid_settings(settings: Settings) -> None:
@@ -370,11 +362,15 @@ def reproduce(args: argparse.Namespace) -> dict[str, Any]:
     output.mkdir(parents=True, exist_ok=True)
     check_grid_settings(settings)
     jobs = plan_grid(env_ids, algos, seeds)
+    finished = [job for job in jobs if job.kind == "train" and grid.is_done(job, output)]
+    grid.check_trained_with(
+        [(job.key, run_dir(output, job) / "config.yml", job_hyperparams(job, settings)) for job in finished]
+    )
     start = time.perf_counter()
     failures, signum = grid.execute_grid("reproduce", jobs, settings, args)
     summary = paper_report.collect(output, env_ids, algos, seeds)
     report_settings = {
-        **{key: value for key, value in asdict(settings).items() if key != "hyperparams_hash"},
+        **asdict(settings),
         "seeds": seeds,
         "timesteps_note": f"{PAPER_BUDGET_STEPS} steps" if settings.budget == "paper" else f"{settings.budget}",
     }
@@ -384,7 +380,12 @@ def reproduce(args: argparse.Namespace) -> dict[str, Any]:
     statuses = grid.statuses_of(jobs, output)
     grid.write_json(
         output / "results.json",
-        {"settings": report_settings, "results": summary, "jobs": statuses, "wall_time_s": time.perf_counter() - start},
+        {
+            "settings": report_settings,
+            "results": summary,
+            "jobs": statuses,
+            "wall_time_s": grid.accumulated_wall_time(output / "results.json", start),
+        },
     )
     print(f"Wrote {output / 'tables.md'}, {output / 'figure2.png'} and {output / 'results.json'}")
     grid.conclude("reproduce", statuses, failures, signum)

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import argparse
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -69,7 +69,6 @@ class MatrixSettings:
     radius: float = 1.0
     yaml_dir: str = ""
     threads: int = 1
-    hyperparams_hash: dict[str, str] = field(default_factory=dict)
 
     def yaml_path(self, algo: str) -> Path:
         return (Path(self.yaml_dir) if self.yaml_dir else HYPERPARAMS_DIR) / f"{algo}.yml"
@@ -126,11 +125,17 @@ class MatrixJob:
             return self._train_attacker(settings)
         return self._test(settings)
 
-    def _train(self, settings: MatrixSettings) -> bool:
+    def hyperparams(self, settings: MatrixSettings) -> dict[str, Any]:
+        """What the victim trains with: its YAML block, its variant, the grid's budget."""
         algo, _, variant = self.victim.partition(":")
         hyperparams = load_hyperparams(algo, self.env_id, settings.yaml_path(algo), variant or None)
         if settings.budget != "zoo":
             hyperparams["n_timesteps"] = PAPER_BUDGET_STEPS if settings.budget == "paper" else int(settings.budget)
+        return hyperparams
+
+    def _train(self, settings: MatrixSettings) -> bool:
+        algo = self.victim.split(":")[0]
+        hyperparams = self.hyperparams(settings)
         summary = train_run(self.run_dir(settings.output), algo, self.env_id, self.seed, hyperparams, settings.output)
         if summary is None:
             return False
@@ -345,13 +350,10 @@ def check_matrix_arguments(args: argparse.Namespace) -> tuple[list[str], list[st
         yaml_dir=str(Path(args.yaml_dir).resolve()) if args.yaml_dir else "",
         threads=getattr(args, "threads", 1),
     )
-    import hashlib
-
     for victim in dict.fromkeys([REFERENCE_RMARL, *args.victims]):
         algo, _, variant = victim.partition(":")
         algorithm_class(algo)
         load_hyperparams(algo, env_ids[0], settings.yaml_path(algo), variant or None)  # fails early on a bad variant
-        settings.hyperparams_hash[algo] = hashlib.sha256(settings.yaml_path(algo).read_bytes()).hexdigest()[:16]
     return env_ids, list(dict.fromkeys(args.victims)), settings
 
 
@@ -362,6 +364,10 @@ def robustness(args: argparse.Namespace) -> dict[str, Any]:
     output.mkdir(parents=True, exist_ok=True)
     grid.check_settings_file(output, {k: v for k, v in asdict(settings).items() if k not in ("output", "threads")})
     jobs = plan_matrix(env_ids, victims, settings.seeds)
+    finished = [job for job in jobs if job.kind == "train" and grid.is_done(job, output)]
+    grid.check_trained_with(
+        [(job.key, job.run_dir(output) / "config.yml", job.hyperparams(settings)) for job in finished]
+    )
     start = time.perf_counter()
     failures, signum = grid.execute_grid("robustness", jobs, settings, args)
     summary = collect_matrix(output, env_ids, victims, settings.seeds)
@@ -375,7 +381,7 @@ def robustness(args: argparse.Namespace) -> dict[str, Any]:
             "settings": asdict(settings),
             "results": summary,
             "jobs": statuses,
-            "wall_time_s": time.perf_counter() - start,
+            "wall_time_s": grid.accumulated_wall_time(output / "matrix.json", start),
         },
     )
     print((output / "matrix.md").read_text())
