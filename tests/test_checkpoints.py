@@ -171,3 +171,67 @@ def test_replay_buffer_round_trip_as_npz(trained, tmp_path):
     for name in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts"):
         assert np.array_equal(getattr(restored.replay_buffer, name), getattr(model.replay_buffer, name)), name
     assert (restored.replay_buffer.pos, restored.replay_buffer.full) == (600, False)
+
+
+def _exploit_bytes(marker):
+    class Exploit:
+        def __reduce__(self):
+            return (os.system, (f"touch {marker}",))
+
+    payload = io.BytesIO()
+    th.save({"weight": Exploit()}, payload)
+    return payload.getvalue()
+
+
+def _saved_file(kind, tmp_path):
+    """(a saved file of this kind, its tensor entry, its loader): every algorithm's model and chi*."""
+    from sb3_rmarl import ALGORITHMS, RMARL, load_adversary
+
+    if kind == "chi*":
+        path = tmp_path / "chi.zip"
+        RMARL("MlpPolicy", make_marl_env("simple_spread_v3"), learning_starts=10).save_adversary(path)
+        return path, "adversary.pth", load_adversary
+    algo = {cls.__name__: cls for cls in ALGORITHMS}[kind]
+    path = tmp_path / f"{kind}.zip"
+    model = algo("MlpPolicy", make_marl_env("simple_spread_v3", continuous_actions=kind != "MAPPO"))
+    model.save(path)
+    return path, "policy.pth", algo.load
+
+
+@pytest.mark.parametrize("kind", ["MADDPG", "M3DDPG", "RMARL", "MAPPO", "chi*"])
+def test_every_checkpoint_kind_refuses_a_pickle_payload_and_a_truncated_file(kind, tmp_path):
+    path, entry, load = _saved_file(kind, tmp_path)
+    with zipfile.ZipFile(path) as archive:
+        assert entry in archive.namelist()
+    marker = tmp_path / "pwned"
+    crafted = tmp_path / "crafted.zip"
+    _rewrite(path, crafted, **{entry: _exploit_bytes(marker)})
+    with pytest.raises(ValueError, match=f"{entry}.*cannot be loaded safely"):
+        load(crafted)
+    assert not marker.exists()
+    truncated = tmp_path / "truncated.zip"
+    truncated.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    with pytest.raises(ValueError, match="not a zip file"):
+        load(truncated)
+
+
+def test_a_replay_buffer_with_pickled_objects_is_refused_without_running_them(trained, tmp_path):
+    model, _ = trained
+    model.save_replay_buffer(tmp_path / "buffer.npz")
+    with np.load(tmp_path / "buffer.npz") as archive:
+        arrays = {name: archive[name] for name in archive.files}
+    marker = tmp_path / "pwned"
+
+    class Exploit:
+        def __reduce__(self):
+            return (os.system, (f"touch {marker}",))
+
+    arrays["observations"] = np.array([Exploit()], dtype=object)
+    np.savez(tmp_path / "crafted.npz", **arrays)
+    restored = MADDPG("MlpPolicy", make_marl_env("simple_spread_v3"), buffer_size=model.buffer_size)
+    with pytest.raises(ValueError, match="crafted.npz' holds pickled objects: refused"):
+        restored.load_replay_buffer(tmp_path / "crafted.npz")
+    (tmp_path / "truncated.npz").write_bytes((tmp_path / "buffer.npz").read_bytes()[:1000])
+    with pytest.raises(ValueError, match="truncated.npz' is not a readable replay buffer"):
+        restored.load_replay_buffer(tmp_path / "truncated.npz")
+    assert not marker.exists()

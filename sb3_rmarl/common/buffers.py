@@ -11,6 +11,7 @@ Observations are always the TRUE observations: perturbations act on the actor-in
 from __future__ import annotations
 
 import os
+import zipfile
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -133,7 +134,21 @@ class MultiAgentReplayBuffer(BaseBuffer):
         os.replace(tmp_path, path)
 
     def load(self, path: str | os.PathLike) -> None:
-        """Restore a buffer written by :meth:`save` (``allow_pickle=False``: no code can run)."""
+        """Restore a buffer written by :meth:`save` (``allow_pickle=False``: no code can run).
+
+        :raises ValueError: for a file that is not such a buffer, of another team or size, damaged, or
+            holding pickled objects (refused, never unpickled).
+        """
+        try:
+            self._load(path)
+        except (OSError, EOFError, zipfile.BadZipFile) as error:
+            raise ValueError(f"{str(path)!r} is not a readable replay buffer (.npz): {error}") from None
+        except ValueError as error:
+            if "allow_pickle" in str(error):
+                raise ValueError(f"{str(path)!r} holds pickled objects: refused, loading them could run code") from None
+            raise
+
+    def _load(self, path: str | os.PathLike) -> None:
         with np.load(path, allow_pickle=False) as archive:
             missing = {"meta", "layout", *self._ARRAYS} - set(archive.files)
             if missing:
