@@ -41,15 +41,24 @@ def test_variants_are_named_option_sets_of_the_yaml():
         load_hyperparams("rmarl", "simple_spread_v3", variant="galaxy")
 
 
-def test_robustness_matrix_end_to_end(tmp_path):
-    yaml_dir, output = tiny_yaml_dir(tmp_path / "yaml"), tmp_path / "matrix"
+def test_robustness_matrix_end_to_end_reusing_a_reproduce_grid(tmp_path):
+    yaml_dir, output, reproduced = tiny_yaml_dir(tmp_path / "yaml"), tmp_path / "matrix", tmp_path / "reproduce"
     with open(yaml_dir / "rmarl.yml", "a") as file:
         file.write("\nvariants:\n  alternating:\n    gda_mode: alternating\n")
-    command = [sys.executable, "-m", "sb3_rmarl.zoo", "robustness", "--budget", "zoo", "--yaml-dir", str(yaml_dir)]
-    command += ["--test-episodes", "3", "--attacker-steps", "300", "--seeds", "0", "1", "-j", "2", "--no-progress"]
+    shared = ["--budget", "zoo", "--yaml-dir", str(yaml_dir), "--test-episodes", "3", "--seeds", "0", "1", "-j", "2"]
+    zoo = [sys.executable, "-m", "sb3_rmarl.zoo"]
+    first = ["reproduce", *shared, "--algos", "rmarl", "maddpg", "--no-progress", "-o", str(reproduced)]
+    assert subprocess.run(zoo + first, capture_output=True, timeout=600).returncode == 0
+    command = zoo + ["robustness", *shared, "--attacker-steps", "300", "--no-progress", "--reuse", str(reproduced)]
     command += ["--victims", "maddpg", "rmarl:alternating", "-o", str(output)]
     result = subprocess.run(command, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stdout + result.stderr
+    # the clean MADDPG and the paper RMARL runs come from the reproduce grid; only the variant trains
+    assert "reused 4 trained runs" in result.stdout
+    for victim, run in (("maddpg", "maddpg_clean"), ("rmarl", "rmarl_adversary")):
+        ours = (output / f"runs/simple_spread_v3/{victim}_s1/model.zip").read_bytes()
+        assert ours == (reproduced / f"runs/simple_spread_v3/{run}_s1/model.zip").read_bytes()
+    assert "train:simple_spread_v3/rmarl-alternating_s0: done" in result.stdout
 
     matrix = json.loads((output / "matrix.json").read_text())
     assert set(matrix["jobs"].values()) == {"done"}

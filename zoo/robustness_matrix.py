@@ -16,6 +16,7 @@ Same grid machinery as ``reproduce`` (:mod:`sb3_rmarl.zoo.grid`): resumable, ``l
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -326,6 +327,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--attacker-steps", type=int, default=50_000, help="training steps of each learned attacker")
     parser.add_argument("--radius", type=float, default=1.0, help="attack radius d")
     parser.add_argument("--yaml-dir", default="", help="a folder of <algo>.yml files instead of zoo/hyperparams/")
+    parser.add_argument(
+        "--reuse", default="", help="a reproduce grid folder: its clean runs (and RMARL's) serve as trained victims"
+    )
     grid.add_backend_arguments(parser, default_output="results/robustness")
 
 
@@ -357,6 +361,45 @@ def check_matrix_arguments(args: argparse.Namespace) -> tuple[list[str], list[st
     return env_ids, list(dict.fromkeys(args.victims)), settings
 
 
+# a victim trained clean is the reproduce grid's clean run (RMARL: its only run)
+_REPRODUCE_CONDITION = {"maddpg": "clean", "m3ddpg": "clean", "mappo": "clean", "rmarl": "adversary"}
+
+
+def reuse_reproduce_runs(reproduce_dir: Path, jobs: list[MatrixJob], settings: MatrixSettings) -> list[str]:
+    """Copy the finished trainings of a ``reproduce`` grid that are exactly the matrix's victims.
+
+    A run qualifies when it trained the same algorithm (no variant) on the same scenario and seed with
+    exactly the hyperparameters the matrix would use (its ``config.yml`` compared key by key); the
+    others are trained as usual. Returns the keys of the reused trainings.
+    """
+    import shutil
+
+    import yaml
+
+    if not (reproduce_dir / "grid.json").is_file():
+        raise ValueError(f"--reuse: {str(reproduce_dir)!r} is not a reproduce grid folder (no grid.json)")
+    reused = []
+    for job in jobs:
+        if job.kind != "train" or ":" in job.victim or grid.is_done(job, settings.output):
+            continue
+        source = reproduce_dir / "runs" / job.env_id / f"{job.victim}_{_REPRODUCE_CONDITION[job.victim]}_s{job.seed}"
+        if not (source / "train.json").is_file():
+            continue
+        expected = yaml.safe_load(yaml.safe_dump(job.hyperparams(settings)))
+        if yaml.safe_load((source / "config.yml").read_text()) != expected:
+            continue
+        target = job.run_dir(settings.output)
+        target.mkdir(parents=True, exist_ok=True)
+        for name in ("model.zip", "chi.zip", "episodes.npz", "config.yml"):
+            if (source / name).is_file():
+                shutil.copy2(source / name, target / name)
+        summary = json.loads((source / "train.json").read_text())
+        summary.update(job=asdict(job), reused_from=str(source))
+        grid.write_json(job.result_path(settings.output), summary)
+        reused.append(job.key)
+    return reused
+
+
 def robustness(args: argparse.Namespace) -> dict[str, Any]:
     """Run (or resume) the matrix grid, then write ``matrix.md``, ``matrix.png`` and ``matrix.json``."""
     env_ids, victims, settings = check_matrix_arguments(args)
@@ -364,6 +407,9 @@ def robustness(args: argparse.Namespace) -> dict[str, Any]:
     output.mkdir(parents=True, exist_ok=True)
     grid.check_settings_file(output, {k: v for k, v in asdict(settings).items() if k not in ("output", "threads")})
     jobs = plan_matrix(env_ids, victims, settings.seeds)
+    if args.reuse:
+        reused = reuse_reproduce_runs(Path(args.reuse), jobs, settings)
+        print(f"robustness: reused {len(reused)} trained runs of {args.reuse}: {', '.join(reused) or 'none'}")
     finished = [job for job in jobs if job.kind == "train" and grid.is_done(job, output)]
     grid.check_trained_with(
         [(job.key, job.run_dir(output) / "config.yml", job.hyperparams(settings)) for job in finished]
