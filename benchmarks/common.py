@@ -41,25 +41,42 @@ def setup(args: argparse.Namespace) -> dict[str, Any]:
         "cpus": os.cpu_count(),
         "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "loadavg_start": os.getloadavg(),
+        "busy_cores_start": busy_cores(),
         "other_jobs_start": other_jobs(),
     }
 
 
+def busy_cores(seconds: float = 1.0) -> float:
+    """Cores kept busy by other processes while this one sleeps ``seconds`` (from ``/proc/stat``)."""
+
+    def jiffies() -> tuple[int, int]:
+        with open("/proc/stat") as stat:
+            values = [int(value) for value in stat.readline().split()[1:]]
+        return sum(values), values[3] + values[4]  # total, idle + iowait
+
+    total_before, idle_before = jiffies()
+    time.sleep(seconds)
+    total_after, idle_after = jiffies()
+    total = max(total_after - total_before, 1)
+    return (os.cpu_count() or 1) * (1.0 - (idle_after - idle_before) / total)
+
+
 def other_jobs() -> list[str]:
-    """Command lines of the project's long jobs running beside this one (the experiment grid)."""
-    found = subprocess.run(["pgrep", "-af", "zoo reproduce"], capture_output=True, text=True).stdout.splitlines()
+    """Command lines of the project's other jobs running beside this one (an experiment grid, a test run)."""
+    found = subprocess.run(["pgrep", "-af", "zoo reproduce|pytest"], capture_output=True, text=True).stdout.splitlines()
     return [line for line in found if str(os.getpid()) not in line.split()[0]]
 
 
 def finish(meta: dict[str, Any]) -> dict[str, Any]:
-    """Close the metadata: load at the end, and the note ``machine busy`` when others shared the cores."""
+    """Close the metadata: load at the end, and the note ``machine busy`` when others shared the cores.
+
+    Busy means: another project job (grid or tests) seen at the start or the end, or more than a third
+    of a core busy with other processes at the start (measured while this one slept). Load averages
+    are recorded but not judged: they include this benchmark's own processes and the previous run's.
+    """
     meta["loadavg_end"] = os.getloadavg()
     meta["other_jobs_end"] = other_jobs()
-    busy = (
-        meta["other_jobs_start"]
-        or meta["other_jobs_end"]
-        or max(meta["loadavg_start"][0], meta["loadavg_end"][0]) > 1.5
-    )
+    busy = meta["other_jobs_start"] or meta["other_jobs_end"] or meta["busy_cores_start"] > 0.33
     meta["note"] = "machine busy (other jobs on the cores): read the ratios, not the absolute times" if busy else ""
     return meta
 
@@ -68,8 +85,8 @@ def header(meta: dict[str, Any]) -> list[str]:
     """Markdown lines every table starts with: how it was run and on what."""
     lines = [
         f"Command: `{meta['command']}`; {meta['device']}, {meta['threads']} torch thread(s), torch {meta['torch']}, "
-        f"{meta['cpus']} CPUs, started {meta['started']}, load average {meta['loadavg_start'][0]:.2f} -> "
-        f"{meta['loadavg_end'][0]:.2f}.",
+        f"{meta['cpus']} CPUs, started {meta['started']}, {meta['busy_cores_start']:.2f} cores busy with other "
+        f"processes at the start, load average {meta['loadavg_start'][0]:.2f} -> {meta['loadavg_end'][0]:.2f}.",
     ]
     if meta.get("note"):
         lines.append(f"**Note: {meta['note']}.**")

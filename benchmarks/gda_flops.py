@@ -1,13 +1,15 @@
 """B5, the floor: GFLOP/s of one RMARL GDA step against a large matrix product measured in the same process.
 
-    .venv/bin/python benchmarks/gda_flops.py [--batch-size 1024] [--agents 3] [--repeats 60] [--threads 1]
-        [--device cpu] [--compile]
+    .venv/bin/python benchmarks/gda_flops.py [--batch-size 1024] [--agents 3] [--repeats 30] [--block 20]
+        [--threads 1] [--device cpu] [--compile]
 
 One GDA step (simultaneous mode, the default) on a fixed minibatch of simple_spread (``N`` agents via
 ``env_kwargs={"N": N}``): forward, backward, per-agent clipping and both Adam steps, timed for the fused
-backend (the default) and the autograd reference, interleaved (A, B, A, B, ...) so that a neighbour's
-load hits both alike. The large-GEMM peak (``2048 x 2048`` times ``2048 x 2048``) is measured before and
-after in the same process; the table's ratio uses the better of the two.
+backend (the default) and the autograd reference. Each sample is the mean step time of ``--block``
+consecutive steps (20: one update's GDA loop, buffers warm as in training); the backends take turns
+sample by sample (A, B, A, B, ...) so that a neighbour's load hits both alike. The large-GEMM peak
+(``2048 x 2048`` times ``2048 x 2048``) is measured before and after in the same process; the table's
+ratio uses the better of the two.
 
 FLOPs are counted analytically from the layer shapes (:func:`gda_step_flops`), matrix products only
 (2 FLOPs per multiply-add; elementwise work, a few percent, is not counted), for the work one step
@@ -129,8 +131,13 @@ def compiled_gda_step_runner(model: RMARL, batch_size: int):
     return step, time.perf_counter() - start
 
 
-def interleaved_times(runners: dict[str, object], repeats: int, device: str) -> dict[str, list[float]]:
-    """Seconds of each runner, called in turn ``repeats`` times (after two warm-up calls each)."""
+def interleaved_times(runners: dict[str, object], repeats: int, device: str, block: int = 1) -> dict[str, list[float]]:
+    """Seconds per call of each runner: ``repeats`` samples, each the mean of ``block`` consecutive calls,
+    the runners taking turns sample by sample (after two warm-up calls each).
+
+    ``block`` > 1 times a runner as training runs it: the GDA loop repeats a step on the same buffers
+    (a turn of another runner in between would evict them from the cache and time a cold step).
+    """
     for runner in runners.values():
         runner()
         runner()
@@ -139,9 +146,10 @@ def interleaved_times(runners: dict[str, object], repeats: int, device: str) -> 
         for name, runner in runners.items():
             common.synchronize(device)
             start = time.perf_counter()
-            runner()
+            for _ in range(block):
+                runner()
             common.synchronize(device)
-            times[name].append(time.perf_counter() - start)
+            times[name].append((time.perf_counter() - start) / block)
     return times
 
 
@@ -149,7 +157,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--batch-size", type=int, default=1024)
     parser.add_argument("--agents", type=int, default=3)
-    parser.add_argument("--repeats", type=int, default=60)
+    parser.add_argument("--repeats", type=int, default=30, help="timed samples per backend")
+    parser.add_argument("--block", type=int, default=20, help="consecutive steps per sample (the GDA loop's 20)")
     parser.add_argument("--compile", action="store_true", help="add the autograd step under torch.compile")
     common.add_common_options(parser)
     args = parser.parse_args()
@@ -172,7 +181,7 @@ def main() -> None:
         runners["autograd + torch.compile"], compile_seconds = compiled_gda_step_runner(
             models["autograd + torch.compile"], args.batch_size
         )
-    times = interleaved_times(runners, args.repeats, args.device)
+    times = interleaved_times(runners, args.repeats, args.device, block=args.block)
     peak = max(peak_before, common.gemm_peak_gflops(args.device))
     flops = gda_step_flops(models["fused"], args.batch_size)
     rows = {}
@@ -186,7 +195,8 @@ def main() -> None:
     meta = common.finish(meta)
     table = [
         f"One simultaneous GDA step, batch {args.batch_size}, simple_spread with {args.agents} agents, "
-        f"{args.repeats} interleaved repeats; {flops['total']:.3f} GFLOP of matrix products per step "
+        f"{args.repeats} interleaved samples of {args.block} consecutive steps; "
+        f"{flops['total']:.3f} GFLOP of matrix products per step "
         f"(forward {flops['forward']:.3f}, critic backward {flops['critic backward']:.3f}, actor backward "
         f"{flops['actor backward']:.3f}, adversary backward {flops['adversary backward']:.3f}); large-GEMM peak "
         f"{peak:.0f} GFLOP/s (before {peak_before:.0f})",
