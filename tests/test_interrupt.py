@@ -42,9 +42,23 @@ def zoo(*args):
     return subprocess.run(command, capture_output=True, text=True, timeout=300, env=ENV)
 
 
+def _default_signal_handlers():
+    # A test run launched in the background (nohup, `&`, some CI runners) inherits SIGINT ignored,
+    # and `zoo train` rightly keeps an ignored signal ignored: give the child the terminal's default.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
 def start(folder, *extra):
     command = [sys.executable, "-m", "sb3_rmarl.zoo", *TRAIN, "-f", str(folder), *extra]
-    return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+    return subprocess.Popen(
+        command,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=ENV,
+        preexec_fn=_default_signal_handlers,
+    )
 
 
 def wait_for_line(process, text, timeout=120):
