@@ -62,8 +62,8 @@ def busy_cores(seconds: float = 1.0) -> float:
 
 
 def other_jobs() -> list[str]:
-    """Command lines of the project's other jobs running beside this one (an experiment grid, a test run)."""
-    found = subprocess.run(["pgrep", "-af", "zoo reproduce|pytest"], capture_output=True, text=True).stdout.splitlines()
+    """Command lines of the project's other jobs beside this one (zoo grids and evaluations, test runs)."""
+    found = subprocess.run(["pgrep", "-af", "sb3_rmarl.zoo|pytest"], capture_output=True, text=True).stdout.splitlines()
     return [line for line in found if str(os.getpid()) not in line.split()[0]]
 
 
