@@ -98,7 +98,7 @@ def collect(output: Path, env_ids: list[str], algos: list[str], seeds: list[int]
             entry = {"seeds": [test["job"]["seed"] for test in tests], "n_episodes_per_seed": tests[0]["n_episodes"]}
             entry.update(_pooled(tests, "mean", "std", "mean", "std"))
             entry["per_seed_mean"] = [test["mean"] for test in tests]
-            entry["ci95_over_seeds"] = _ci95([test["mean"] for test in tests])
+            entry["ci95_over_seeds"] = ci95_over_seeds([test["mean"] for test in tests])
             if paper_scale:
                 entry.update(_pooled(tests, "paper_mean", "paper_std", "paper_mean", "paper_std"))
             entry["paper_reported"] = PAPER_TEST_REWARDS.get(env_id, {}).get(label)
@@ -122,10 +122,16 @@ def _pooled(tests: list[dict[str, Any]], mean_key: str, std_key: str, out_mean: 
     return {out_mean: float(means.mean()), out_std: float(np.sqrt(variances.mean() + means.var()))}
 
 
-def _ci95(values: list[float]) -> float | None:
+# Student-t 97.5% quantiles for a 95% interval over a few seeds (df = seeds - 1); 1.96 beyond
+_T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262, 10: 2.228}
+
+
+def ci95_over_seeds(values: list[float] | np.ndarray) -> float | None:
+    """Half width of the Student-t 95% interval of the mean of per-seed values (``None`` for one seed)."""
+    values = np.asarray(values, dtype=np.float64)
     if len(values) < 2:
         return None
-    return float(1.96 * np.std(values, ddof=1) / np.sqrt(len(values)))
+    return float(_T975.get(len(values) - 1, 1.96) * values.std(ddof=1) / np.sqrt(len(values)))
 
 
 def to_markdown(summary: dict[str, Any], algos: list[str], settings: dict[str, Any]) -> str:

@@ -154,10 +154,9 @@ def job_hyperparams(job: Job, settings: Settings) -> dict[str, Any]:
     if job.condition == "noise":
         hyperparams["train_perturbation"] = train_perturbation_config("noise")
     elif job.condition == "chi":
-        hyperparams["train_perturbation"] = {
-            "name": "learned_adversary",
-            "path": str(chi_path(settings.output, job.env_id, job.seed)),
-        }
+        hyperparams["train_perturbation"] = train_perturbation_config(
+            f"chi:{chi_path(settings.output, job.env_id, job.seed)}"
+        )
     return hyperparams
 
 

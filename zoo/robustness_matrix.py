@@ -26,7 +26,7 @@ import numpy as np
 
 from sb3_rmarl.zoo import grid
 from sb3_rmarl.zoo.config import HYPERPARAMS_DIR, algorithm_class, check_env_id, load_hyperparams
-from sb3_rmarl.zoo.paper_report import save_figure
+from sb3_rmarl.zoo.paper_report import ci95_over_seeds, save_figure
 from sb3_rmarl.zoo.reproduce import PAPER_BUDGET_STEPS, train_run
 
 ATTACKS = ("clean", "noise", "uniform", "pgd-critic", "pgd-action", "learned", "chi-own", "chi-transfer")
@@ -41,8 +41,6 @@ ATTACK_LABELS = {
     "chi-transfer": "other seed's chi*",
 }
 REFERENCE_RMARL = "rmarl"  # the paper-faithful RMARL whose chi* the transfer attack uses
-# Student-t 97.5% quantiles for a 95% interval over a few seeds (df = seeds - 1)
-_T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262, 10: 2.228}
 
 
 def is_robust_victim(victim: str) -> bool:
@@ -52,6 +50,11 @@ def is_robust_victim(victim: str) -> bool:
 
 # what no victim trained against: everything but clean and (RMARL) the victim's own chi*
 UNSEEN_ATTACKS = tuple(attack for attack in ATTACKS if attack not in ("clean", "chi-own"))
+
+
+def transfer_attack(seeds: list[int], seed: int) -> str:
+    """The test name of the transfer attack on ``seed``'s victims: the next seed's RMARL chi*, cyclically."""
+    return f"chi-transfer:{seeds[(seeds.index(seed) + 1) % len(seeds)]}"
 
 
 def victim_attacks(victim: str) -> tuple[str, ...]:
@@ -193,24 +196,15 @@ def plan_matrix(env_ids: list[str], victims: list[str], seeds: list[int]) -> lis
     tests = []
     for env in env_ids:
         for victim in victims:
-            for index, seed in enumerate(seeds):
+            for seed in seeds:
                 for attack in victim_attacks(victim):
-                    if attack == "chi-transfer":
-                        attack = f"chi-transfer:{seeds[(index + 1) % len(seeds)]}"
-                    tests.append(MatrixJob("test", env, victim, seed, attack))
+                    name = transfer_attack(seeds, seed) if attack == "chi-transfer" else attack
+                    tests.append(MatrixJob("test", env, victim, seed, name))
     return trains + attackers + tests
 
 
 # ---------------------------------------------------------------------------------------------
 # The report
-
-
-def _ci95(values: np.ndarray) -> float | None:
-    """Half width of the Student-t 95% interval of the mean over seeds."""
-    if len(values) < 2:
-        return None
-    quantile = _T975.get(len(values) - 1, 1.96)
-    return float(quantile * values.std(ddof=1) / np.sqrt(len(values)))
 
 
 def collect_matrix(output: Path, env_ids: list[str], victims: list[str], seeds: list[int]) -> dict[str, Any]:
@@ -223,8 +217,8 @@ def collect_matrix(output: Path, env_ids: list[str], victims: list[str], seeds: 
             cells: dict[str, Any] = {}
             for attack in victim_attacks(victim):
                 tests = []
-                for index, seed in enumerate(seeds):
-                    name = f"chi-transfer:{seeds[(index + 1) % len(seeds)]}" if attack == "chi-transfer" else attack
+                for seed in seeds:
+                    name = transfer_attack(seeds, seed) if attack == "chi-transfer" else attack
                     result = grid.read_result(MatrixJob("test", env_id, victim, seed, name), output)
                     if result is not None:
                         tests.append(result)
@@ -232,10 +226,10 @@ def collect_matrix(output: Path, env_ids: list[str], victims: list[str], seeds: 
                     continue
                 means = np.asarray([test["mean"] for test in tests])
                 cell = {"seeds": len(tests), "per_seed": means.tolist(), "mean": float(means.mean())}
-                cell["ci95"] = _ci95(means)
+                cell["ci95"] = ci95_over_seeds(means)
                 if tests[0].get("paper_mean") is not None:
                     paper = np.asarray([test["paper_mean"] for test in tests])
-                    cell.update(paper_mean=float(paper.mean()), paper_ci95=_ci95(paper))
+                    cell.update(paper_mean=float(paper.mean()), paper_ci95=ci95_over_seeds(paper))
                 cells[attack] = cell
             unseen = [attack for attack in UNSEEN_ATTACKS if attack in cells]
             row: dict[str, Any] = {"cells": cells}

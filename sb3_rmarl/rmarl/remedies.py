@@ -125,18 +125,13 @@ def smoothness_delta(policy: Any, obs: th.Tensor, radius: float, steps: int) -> 
         reference = policy.action_probabilities(policy.actor_output(obs))
     delta = (th.rand_like(obs) * 2 - 1) * radius * mask
     step_size = 2.5 * radius / steps
-    actor_grads_enabled = [parameter.requires_grad for parameter in policy.actor.parameters()]
-    policy.actor.requires_grad_(False)
-    try:
-        for _ in range(steps):
-            delta.requires_grad_(True)
-            change = policy.action_probabilities(policy.actor_output(obs + delta)) - reference
-            (gradient,) = th.autograd.grad(change.pow(2).sum(), delta)
-            with th.no_grad():
-                delta = ((delta + step_size * gradient.sign()).clamp(-radius, radius) * mask).detach()
-    finally:
-        for parameter, enabled in zip(policy.actor.parameters(), actor_grads_enabled):
-            parameter.requires_grad_(enabled)
+    for _ in range(steps):
+        delta.requires_grad_(True)
+        change = policy.action_probabilities(policy.actor_output(obs + delta)) - reference
+        # the gradient with respect to delta alone: the networks' .grad stay untouched
+        (gradient,) = th.autograd.grad(change.pow(2).sum(), delta)
+        with th.no_grad():
+            delta = ((delta + step_size * gradient.sign()).clamp(-radius, radius) * mask).detach()
     return delta
 
 
