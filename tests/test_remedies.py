@@ -6,7 +6,13 @@ import torch as th
 
 from sb3_rmarl import RMARL
 from sb3_rmarl.common.resume import load_run_state, save_run_state
-from sb3_rmarl.rmarl.remedies import AdversaryPopulation, smoothness_delta, smoothness_penalty
+from sb3_rmarl.rmarl import rmarl as rmarl_module
+from sb3_rmarl.rmarl.remedies import (
+    AdversaryPopulation,
+    critic_worst_case_direction,
+    smoothness_delta,
+    smoothness_penalty,
+)
 from sb3_rmarl.wrappers import make_marl_env
 
 TINY = {
@@ -138,6 +144,57 @@ def test_the_smoothness_term_trains_the_actors_only():
     assert all(grad is None for grad in adversary_grads)
 
 
+def own_critic_values(model, obs, context, direction):
+    """Mean over the batch of each agent's own critic at ``o + d * direction``: ``[n_agents]``."""
+    actions = model.policy.to_actions(model.policy.actor_output(model.policy.perturb_along(obs, direction)))
+    return model.policy.q_values_with_own_actions(context, actions).mean(dim=1)
+
+
+def test_the_critic_worst_case_stays_in_the_ball_and_lowers_every_agents_value():
+    model = make_model("simple_speaker_listener_v4")  # padded observations (speaker 3, listener 11)
+    obs = observations(model, 512)
+    buffer_actions = th.rand(512, model.layout.n_agents, model.layout.max_act_dim)
+    context = model.policy.own_action_context(obs, buffer_actions)
+    th.manual_seed(1)
+    direction = critic_worst_case_direction(model.policy, obs, context, steps=5)
+    assert float(direction.abs().max()) <= 1.0
+    assert bool((direction * (1 - input_mask(model)) == 0).all())  # padding untouched
+    random_direction = (th.rand_like(obs) * 2 - 1) * input_mask(model)
+    with th.no_grad():
+        worst = own_critic_values(model, obs, context, direction)
+        random = own_critic_values(model, obs, context, random_direction)
+        clean = own_critic_values(model, obs, context, th.zeros_like(obs))
+    assert bool((worst < random).all()) and bool((worst < clean).all())
+    assert all(p.grad is None for p in model.policy.parameters())  # finding it touched no gradient
+
+
+def test_worst_case_training_shows_the_actors_the_worst_case_and_trains_the_adversary_on_its_own(monkeypatch):
+    model = make_model(worst_case_steps=2)
+    model.learn(150)  # fills the buffer past learning_starts
+    worst_cases, forwards = [], []
+    find_worst_case, gda_forward = rmarl_module.critic_worst_case_direction, model._gda_forward
+
+    def recorded_worst_case(*args):
+        worst_cases.append(find_worst_case(*args))
+        return worst_cases[-1]
+
+    def recorded_forward(*args, **kwargs):
+        forwards.append(kwargs.get("actor_direction"))
+        return gda_forward(*args, **kwargs)
+
+    monkeypatch.setattr(rmarl_module, "critic_worst_case_direction", recorded_worst_case)
+    monkeypatch.setattr(model, "_gda_forward", recorded_forward)
+    actor, adversary = ([p.detach().clone() for p in module.parameters()] for module in (model.actor, model.adversary))
+    model.train(gradient_steps=1, batch_size=32)
+    assert len(worst_cases) == 1  # once per update
+    # each GDA step: the actor on the worst case, then the adversary on its own perturbation
+    assert len(forwards) == 2 * model.gda_steps
+    assert all(direction is worst_cases[0] for direction in forwards[0::2])
+    assert all(direction is None for direction in forwards[1::2])
+    assert not all(th.equal(a, b) for a, b in zip(actor, model.actor.parameters()))
+    assert not all(th.equal(a, b) for a, b in zip(adversary, model.adversary.parameters()))
+
+
 ALL_OPTIONS = {
     "clean_observation_prob": 0.3,
     "random_radius": True,
@@ -148,16 +205,22 @@ ALL_OPTIONS = {
 }
 
 
-def test_a_run_with_every_option_resumes_bit_identically(tmp_path):
-    uninterrupted = make_model(**ALL_OPTIONS)
+# the options the population excludes, with the rest
+WORST_CASE_OPTIONS = {**ALL_OPTIONS, "adversary_population": 0, "worst_case_steps": 2}
+
+
+@pytest.mark.parametrize("options", [ALL_OPTIONS, WORST_CASE_OPTIONS], ids=["population", "worst_case"])
+def test_a_run_with_every_option_resumes_bit_identically(tmp_path, options):
+    uninterrupted = make_model(**options)
     uninterrupted.learn(500)
-    stopped = make_model(**ALL_OPTIONS)
+    stopped = make_model(**options)
     stopped.learn(250)
     save_run_state(stopped, tmp_path / "run_state")
     resumed = load_run_state(tmp_path / "run_state", env=make_marl_env("simple_spread_v3"))
     resumed.learn(250, reset_num_timesteps=False)
     expected, got = uninterrupted.policy.state_dict(), resumed.policy.state_dict()
-    assert int(got["adversary_population.filled"]) == 2
+    if options["adversary_population"]:
+        assert int(got["adversary_population.filled"]) == 2
     assert expected.keys() == got.keys() and all(th.equal(expected[key], got[key]) for key in expected)
 
 
@@ -182,6 +245,8 @@ def test_every_option_survives_save_and_load(tmp_path):
         ({"smoothness_coef": -0.1}, "smoothness_coef must be a number >= 0"),
         ({"smoothness_steps": 0}, "smoothness_steps must be an integer >= 1"),
         ({"smoothness_coef": 0.1, "gda_backend": "fused"}, "gda_backend='fused' does not support"),
+        ({"worst_case_steps": -1}, "worst_case_steps must be an integer >= 0"),
+        ({"worst_case_steps": 5, "adversary_population": 3}, "adversary_population and worst_case_steps both"),
     ],
 )
 def test_bad_options_fail_in_one_line(options, message):
@@ -198,6 +263,8 @@ def test_every_option_has_a_yaml_variant():
         "league": "adversary_population",
         "smooth": "smoothness_coef",
         "stochastic": "adversary_noise_std",
+        "worst_case_half_clean": "worst_case_steps",
+        "worst_case_quarter_clean": "worst_case_steps",
     }
     for variant, option in variants.items():
         hyperparams = load_hyperparams("rmarl", "simple_spread_v3", variant=variant)

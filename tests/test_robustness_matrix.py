@@ -78,3 +78,11 @@ def test_robustness_matrix_end_to_end_reusing_a_reproduce_grid(tmp_path):
     assert "| rmarl:alternating |" in table and "other seed's chi*" in table and "(paper scale)" in table
     assert (output / "matrix.png").read_bytes()[:4] == b"\x89PNG"
     assert (output / "runs/simple_spread_v3/maddpg_s1/attacker.zip").is_file()
+
+    # the seeds only choose jobs (a grid may grow by seeds): the same seeds in another order are not
+    # refused, and nothing is redone
+    seeds_at = command.index("--seeds")
+    reordered = [*command[: seeds_at + 1], "1", "0", *command[seeds_at + 3 :]]
+    again = subprocess.run(reordered, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert "0 to run" in again.stdout

@@ -399,7 +399,10 @@ def robustness(args: argparse.Namespace) -> dict[str, Any]:
     env_ids, victims, settings = check_matrix_arguments(args)
     output = Path(settings.output)
     output.mkdir(parents=True, exist_ok=True)
-    grid.check_settings_file(output, {k: v for k, v in asdict(settings).items() if k not in ("output", "threads")})
+    # the seeds only choose jobs (each result is one seed's; a transfer names its source seed): a
+    # grid grows by more seeds, while the settings every result depends on must stay the same
+    per_result = {k: v for k, v in asdict(settings).items() if k not in ("output", "threads", "seeds")}
+    grid.check_settings_file(output, per_result)
     jobs = plan_matrix(env_ids, victims, settings.seeds)
     if args.reuse:
         reused = reuse_reproduce_runs(Path(args.reuse), jobs, settings)

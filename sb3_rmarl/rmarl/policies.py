@@ -81,7 +81,11 @@ class RMARLPolicy(MADDPGPolicy):
         :param network: another adversary module to use (a population snapshot) instead of ``P``.
         """
         adversary = network if network is not None else (self.adversary_target if target else self.adversary)
-        direction = th.tanh(adversary(obs.transpose(0, 1)).transpose(0, 1))
+        return self.training_direction(th.tanh(adversary(obs.transpose(0, 1)).transpose(0, 1)))
+
+    def training_direction(self, direction: th.Tensor) -> th.Tensor:
+        """``direction`` with the training options applied (noise, clean samples, random radius) in
+        training mode; unchanged otherwise."""
         if self.training:
             if self.adversary_noise_std is not None:
                 noise = sample_truncated_normal(direction.shape, self.adversary_noise_std, -1.0, 1.0)
@@ -109,6 +113,10 @@ class RMARLPolicy(MADDPGPolicy):
         direction = self.perturbation_direction(obs, target, network)
         if reverse_gradient:
             direction = _ReverseGradient.apply(direction)
+        return self.perturb_along(obs, direction)
+
+    def perturb_along(self, obs: th.Tensor, direction: th.Tensor) -> th.Tensor:
+        """``o + d * direction`` on the observation entries (padding untouched); ``direction`` in ``[-1, 1]``."""
         return obs + self.perturbation_radius * direction * self.actor.input_mask.transpose(0, 1)
 
     def set_training_mode(self, mode: bool) -> None:

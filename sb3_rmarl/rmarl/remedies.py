@@ -16,6 +16,11 @@ is a constructor argument of :class:`~sb3_rmarl.rmarl.RMARL` and a YAML variant 
 - ``smoothness_coef``: an SA-PPO-style regulariser: the squared change of the actor's (noise-free)
   action distribution between ``o`` and ``o + delta``, ``delta`` the worst case in the ball found by
   ``smoothness_steps`` PGD steps once per update, added to every GDA step's actor loss.
+- ``worst_case_steps``: the actors train against the per-sample worst case in the ball, found by this
+  many PGD steps on their own critics once per update (Madry-style adversarial training), instead of
+  against the adversary network: a fresh worst case per sample and update leaves no fixed pattern to
+  decode. The adversary network still trains against the actors (it stays the critics' target-side
+  adversary, line 9, and is the run's chi*).
 
 With ``adversary_noise_std`` (noise under the adversary's output, the authors' option) these make the
 "stochastic adversary". They act inside the updates (the policy's training mode), as that noise does;
@@ -42,6 +47,7 @@ class RobustnessOptions:
     adversary_snapshot_interval: int = 10
     smoothness_coef: float = 0.0
     smoothness_steps: int = 3
+    worst_case_steps: int = 0
 
     def __post_init__(self) -> None:
         probability = self.clean_observation_prob
@@ -49,14 +55,18 @@ class RobustnessOptions:
             raise ValueError(f"clean_observation_prob must be a probability in [0, 1], got {probability!r}")
         if not isinstance(self.random_radius, bool):
             raise ValueError(f"random_radius must be True or False, got {self.random_radius!r}")
-        for name in ("adversary_population", "adversary_snapshot_interval", "smoothness_steps"):
+        for name in ("adversary_population", "adversary_snapshot_interval", "smoothness_steps", "worst_case_steps"):
             value = getattr(self, name)
-            minimum = 0 if name == "adversary_population" else 1
+            minimum = 0 if name in ("adversary_population", "worst_case_steps") else 1
             if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
                 raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
         coef = self.smoothness_coef
         if isinstance(coef, bool) or not isinstance(coef, (int, float)) or not coef >= 0:
             raise ValueError(f"smoothness_coef must be a number >= 0, got {coef!r}")
+        if self.adversary_population > 0 and self.worst_case_steps > 0:
+            raise ValueError(
+                "adversary_population and worst_case_steps both choose what the actors train against: set one of them"
+            )
 
     @property
     def active(self) -> bool:
@@ -66,6 +76,7 @@ class RobustnessOptions:
             or self.random_radius
             or self.adversary_population > 0
             or self.smoothness_coef > 0
+            or self.worst_case_steps > 0
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -140,3 +151,25 @@ def smoothness_penalty(policy: Any, obs: th.Tensor, delta: th.Tensor) -> th.Tens
     clean = policy.action_probabilities(policy.actor_output(obs))
     shifted = policy.action_probabilities(policy.actor_output(obs + delta))
     return (shifted - clean).pow(2).sum(dim=-1).mean(dim=0)
+
+
+def critic_worst_case_direction(policy: Any, obs: th.Tensor, context: Any, steps: int) -> th.Tensor:
+    """Per-sample worst case of each actor's input: the direction ``u`` (``o + d * u``, ``u`` in
+    ``[-1, 1]``, padding untouched) minimising the agent's own critic ``Q^i(x, pi^i(o^i + d u^i), a^-i)``
+    (``context``: the true joint observation and the buffer's other actions, as in the GDA loop).
+
+    ``steps`` signed-gradient descent steps on Q (step ``2.5 / steps``, Madry et al.) from a uniform
+    random start: the quantity RMARL's adversary network amortises, solved per sample instead.
+    Computed without touching any network's gradient.
+    """
+    mask = policy.actor.input_mask.transpose(0, 1)
+    direction = (th.rand_like(obs) * 2 - 1) * mask
+    step_size = 2.5 / steps
+    for _ in range(steps):
+        direction.requires_grad_(True)
+        own_actions = policy.to_actions(policy.actor_output(policy.perturb_along(obs, direction)))
+        q_values = policy.q_values_with_own_actions(context, own_actions)
+        (gradient,) = th.autograd.grad(q_values.sum(), direction)
+        with th.no_grad():
+            direction = ((direction - step_size * gradient.sign()).clamp(-1.0, 1.0) * mask).detach()
+    return direction

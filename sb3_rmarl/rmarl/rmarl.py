@@ -18,7 +18,12 @@ from sb3_rmarl.maddpg.policies import CriticContext
 from sb3_rmarl.perturbations import LearnedAdversary
 from sb3_rmarl.rmarl.fused_gda import FusedGDAStep, fused_gda_unsupported
 from sb3_rmarl.rmarl.policies import RMARLPolicy
-from sb3_rmarl.rmarl.remedies import RobustnessOptions, smoothness_delta, smoothness_penalty
+from sb3_rmarl.rmarl.remedies import (
+    RobustnessOptions,
+    critic_worst_case_direction,
+    smoothness_delta,
+    smoothness_penalty,
+)
 
 GDA_MODES = ("simultaneous", "alternating")
 GDA_BACKENDS = ("auto", "fused", "autograd")
@@ -79,7 +84,10 @@ class RMARL(MADDPG):
     :param adversary_snapshot_interval: updates between two snapshots;
     :param smoothness_coef: weight of the SA-PPO-style smoothness term (the squared change of the
         action distribution between ``o`` and a PGD worst case in the ball) in the actor loss;
-    :param smoothness_steps: PGD steps of that worst case (once per update).
+    :param smoothness_steps: PGD steps of that worst case (once per update);
+    :param worst_case_steps: when > 0, the actors train against the per-sample worst case in the
+        ball (this many PGD steps on their critics, once per update) instead of the adversary
+        network, which goes on training against them (Madry-style adversarial training).
     :param kwargs: every :class:`~sb3_rmarl.maddpg.MADDPG` argument.
     """
 
@@ -103,6 +111,7 @@ class RMARL(MADDPG):
         adversary_snapshot_interval: int = 10,
         smoothness_coef: float = 0.0,
         smoothness_steps: int = 3,
+        worst_case_steps: int = 0,
         **kwargs: Any,
     ):
         self.robustness_options = RobustnessOptions(
@@ -112,6 +121,7 @@ class RMARL(MADDPG):
             adversary_snapshot_interval,
             smoothness_coef,
             smoothness_steps,
+            worst_case_steps,
         )
         if isinstance(perturbation_radius, bool) or not isinstance(perturbation_radius, (int, float)):
             raise ValueError(f"perturbation_radius must be a number >= 0, got {perturbation_radius!r}")
@@ -193,6 +203,7 @@ class RMARL(MADDPG):
         reverse_gradient: bool = False,
         regularize: bool = True,
         opponent: th.nn.Module | None = None,
+        actor_direction: th.Tensor | None = None,
     ) -> tuple[th.Tensor, th.Tensor | None]:
         """Mean Q^i(x, a^i = pi^i(rho^i(o^i)), a^-i from the buffer) per agent, and the actor regulariser.
 
@@ -200,9 +211,14 @@ class RMARL(MADDPG):
         observation and the other agents' buffer actions: constant over the GDA loop, computed once.
         The regulariser is computed on a branch where the perturbation is detached, so that the
         adversary's gradient is the gradient of the Q term alone (line 14). ``opponent``: perturb with
-        this population snapshot instead of the current adversary.
+        this population snapshot instead of the current adversary; ``actor_direction``: perturb along
+        this fixed direction (the per-sample worst case, training options applied) instead.
         """
-        perturbed = self.policy.perturb(batch.observations, reverse_gradient=reverse_gradient, network=opponent)
+        if actor_direction is not None:
+            direction = self.policy.training_direction(actor_direction)
+            perturbed = self.policy.perturb_along(batch.observations, direction)
+        else:
+            perturbed = self.policy.perturb(batch.observations, reverse_gradient=reverse_gradient, network=opponent)
         own_actions = self.policy.to_actions(self.policy.actor_output(perturbed))
         q_values = self.policy.q_values_with_own_actions(context, own_actions)
         regularizer = None
@@ -231,15 +247,20 @@ class RMARL(MADDPG):
         return actor_loss.detach(), mean_q.detach()
 
     def _alternating_gda_step(
-        self, batch: MultiAgentReplayBufferSamples, context: CriticContext, opponent: th.nn.Module | None = None
+        self,
+        batch: MultiAgentReplayBufferSamples,
+        context: CriticContext,
+        opponent: th.nn.Module | None = None,
+        actor_direction: th.Tensor | None = None,
     ) -> tuple[th.Tensor, th.Tensor]:
         """The authors' order: an actor step, then an adversary step against the refreshed actor.
 
-        With ``opponent`` (a population snapshot) the actor steps against that past adversary; the
-        current adversary's own ascent (line 14) goes on against the refreshed actor all the same.
+        With ``opponent`` (a population snapshot) or ``actor_direction`` (the per-sample worst case)
+        the actor steps against that perturbation; the current adversary's own ascent (line 14) goes
+        on against the refreshed actor all the same.
         """
         self.adversary.requires_grad_(False)
-        mean_q, regularizer = self._gda_forward(batch, context, opponent=opponent)
+        mean_q, regularizer = self._gda_forward(batch, context, opponent=opponent, actor_direction=actor_direction)
         self.adversary.requires_grad_(True)
         actor_loss = self._gda_actor_loss(batch, mean_q, regularizer)
         self._optimizer_step(self.actor, actor_loss.sum())
@@ -314,6 +335,9 @@ class RMARL(MADDPG):
                 self.policy, batch.observations, self.perturbation_radius, options.smoothness_steps
             )
         context = self._gda_context(batch)
+        if options.worst_case_steps > 0:  # against the actors as they start this update
+            worst_case = critic_worst_case_direction(self.policy, batch.observations, context, options.worst_case_steps)
+            gda_step = functools.partial(self._alternating_gda_step, actor_direction=worst_case)
         first_q = None
         try:
             for _ in range(self.gda_steps):

@@ -78,3 +78,11 @@ variants:
   smooth:  # SA-PPO-style smoothness of the actors inside the ball (3 PGD steps per update)
     smoothness_coef: 1.0
     smoothness_steps: 3
+  # Madry-style: the actors face the per-sample worst case on their critics (5 PGD steps per update)
+  # on the perturbed half (or three quarters) of the samples, not the adversary network's pattern
+  worst_case_half_clean:
+    clean_observation_prob: 0.5
+    worst_case_steps: 5
+  worst_case_quarter_clean:
+    clean_observation_prob: 0.25
+    worst_case_steps: 5
