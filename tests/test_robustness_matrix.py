@@ -9,7 +9,7 @@ import pytest
 from zoo_helpers import tiny_yaml_dir
 
 from sb3_rmarl.zoo.config import load_hyperparams
-from sb3_rmarl.zoo.robustness_matrix import ATTACKS, UNSEEN_ATTACKS, MatrixJob, plan_matrix
+from sb3_rmarl.zoo.robustness_matrix import ATTACKS, UNSEEN_ATTACKS, MatrixJob, outcome_of, plan_matrix
 
 
 def test_plan_tests_every_victim_under_every_attack_it_never_saw():
@@ -86,3 +86,23 @@ def test_robustness_matrix_end_to_end_reusing_a_reproduce_grid(tmp_path):
     again = subprocess.run(reordered, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stdout + again.stderr
     assert "0 to run" in again.stdout
+
+
+def _row(clean, worst, clean_cost=None):
+    row = {"cells": {"clean": {"mean": clean}}, "worst_unseen": {"attack": "learned", "mean": worst}}
+    return row if clean_cost is None else {**row, "clean_cost": clean_cost}
+
+
+@pytest.mark.parametrize(
+    ("clean_cost", "worst", "meets"),
+    [(0.04, -100.0, True), (0.06, -100.0, False), (0.0, -125.0, False), (0.0, -150.0, False)],
+    ids=["meets", "clean-cost", "maddpg-worse-case", "rmarl-worse-case"],
+)
+def test_the_bar_needs_both_worst_cases_beaten_and_at_most_5pct_clean_cost(clean_cost, worst, meets):
+    rows = {"maddpg": _row(-50.0, -120.0, 0.0), "rmarl": _row(-60.0, -140.0, 0.2)}
+    verdict = outcome_of(_row(-52.0, worst, clean_cost), rows)
+    assert verdict["meets"] is meets
+    assert verdict["beats_maddpg_worst_unseen"] is (worst > -120.0)
+    assert verdict["beats_rmarl_worst_unseen"] is (worst > -140.0)
+    assert verdict["clean_cost_at_most_5pct"] is (clean_cost <= 0.05)
+    assert outcome_of(_row(-52.0, worst, clean_cost), {"maddpg": rows["maddpg"]}) is None  # no paper-RMARL yet

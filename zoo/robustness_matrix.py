@@ -242,8 +242,31 @@ def collect_matrix(output: Path, env_ids: list[str], victims: list[str], seeds: 
             if reference is not None and "clean" in row["cells"]:
                 # the share of MADDPG's clean reward lost (rewards are negative: lower is worse)
                 row["clean_cost"] = (reference["mean"] - row["cells"]["clean"]["mean"]) / abs(reference["mean"])
+        for victim, row in rows.items():
+            if victim not in ("maddpg", REFERENCE_RMARL):
+                verdict = outcome_of(row, rows)
+                if verdict is not None:
+                    row["outcome"] = verdict
         summary[env_id] = rows
     return summary
+
+
+# the bar a robust configuration must clear (issue 10): more reward than MADDPG and than paper-RMARL
+# under the worst unseen attack, at most this share of MADDPG's clean reward lost
+MAX_CLEAN_COST = 0.05
+OUTCOME_CRITERIA = ("beats_maddpg_worst_unseen", "beats_rmarl_worst_unseen", "clean_cost_at_most_5pct")
+
+
+def outcome_of(row: dict[str, Any], rows: dict[str, Any]) -> dict[str, Any] | None:
+    """Whether a victim's row clears the bar, on the means over seeds; ``None`` while MADDPG's or
+    paper-RMARL's worst case, or the row's own, is not measured yet."""
+    references = [rows.get(name, {}).get("worst_unseen") for name in ("maddpg", REFERENCE_RMARL)]
+    if row.get("worst_unseen") is None or row.get("clean_cost") is None or None in references:
+        return None
+    worst = row["worst_unseen"]["mean"]
+    passed = (worst > references[0]["mean"], worst > references[1]["mean"], row["clean_cost"] <= MAX_CLEAN_COST)
+    verdict = dict(zip(OUTCOME_CRITERIA, passed))
+    return {**verdict, "meets": all(verdict.values())}
 
 
 def matrix_markdown(summary: dict[str, Any], settings: MatrixSettings) -> str:
@@ -275,6 +298,19 @@ def matrix_markdown(summary: dict[str, Any], settings: MatrixSettings) -> str:
                     + " | ".join(cells)
                     + f" | {worst_text} | {'-' if cost is None else f'{cost:+.1%}'} |"
                 )
+            lines.append("")
+        verdicts = {victim: row["outcome"] for victim, row in rows.items() if "outcome" in row}
+        if verdicts:
+            lines += [
+                f"## {env_id}: the bar (worst unseen above MADDPG's and paper-RMARL's, clean cost <= "
+                f"{MAX_CLEAN_COST:.0%}; means over seeds)",
+                "",
+                "| victim | beats MADDPG's worst unseen | beats paper-RMARL's | clean cost <= 5% | meets the bar |",
+                "|---|---|---|---|---|",
+            ]
+            for victim, verdict in verdicts.items():
+                marks = ["yes" if verdict[key] else "no" for key in (*OUTCOME_CRITERIA, "meets")]
+                lines.append(f"| {victim} | " + " | ".join(marks) + " |")
             lines.append("")
     return "\n".join(lines)
 
