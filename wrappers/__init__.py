@@ -1,5 +1,6 @@
-"""Multi-agent envs packed for SB3: a whole PettingZoo team as one Gymnasium env, and VecEnv builders."""
+"""Multi-agent envs packed for SB3: a whole PettingZoo team as one Gymnasium env, VecEnv builders, a batched mpe2."""
 
+from .batched_mpe import BATCHED_SCENARIOS, BatchedMPEVecEnv
 from .factory import (
     COMPETITIVE_SCENARIOS,
     MPE_ENV_IDS,
@@ -12,7 +13,9 @@ from .joint_env import MultiAgentJointEnv
 from .perturbation import PerturbedObservation
 
 __all__ = [
+    "BATCHED_SCENARIOS",
     "COMPETITIVE_SCENARIOS",
+    "BatchedMPEVecEnv",
     "MPE_ENV_IDS",
     "MultiAgentJointEnv",
     "PerturbedObservation",

@@ -109,10 +109,14 @@ def make_marl_env(
     env_kwargs: dict[str, Any] | None = None,
     vec_env_cls: type[DummyVecEnv] | type[SubprocVecEnv] | None = None,
     monitor: bool = True,
+    batched: bool = False,
 ) -> VecEnv:
     """Build a VecEnv of joint-team mpe2 envs, seeded like SB3's ``make_vec_env``.
 
     Env ``k`` gets seed ``seed + k`` at its first reset (its action space is seeded the same way).
+    With ``batched=True`` the envs are one :class:`~sb3_rmarl.wrappers.BatchedMPEVecEnv` (all envs
+    stepped as NumPy array operations; ``simple_spread_v3`` only), whose trajectories, rewards and
+    infos are those of the default ``DummyVecEnv`` for the same seed and actions.
 
     :param env_id: mpe2 scenario id, e.g. ``"simple_spread_v3"`` (``"mpe/simple_spread_v3"`` works too).
     :param n_envs: number of envs in the VecEnv.
@@ -121,12 +125,15 @@ def make_marl_env(
     :param env_kwargs: keyword arguments for the scenario (e.g. ``N``, ``max_cycles``, ``render_mode``).
     :param vec_env_cls: VecEnv class (``DummyVecEnv`` by default, or ``SubprocVecEnv``).
     :param monitor: wrap each env in SB3's ``Monitor`` (episode return/length in ``info["episode"]``).
+    :param batched: build a :class:`~sb3_rmarl.wrappers.BatchedMPEVecEnv` instead of ``vec_env_cls``.
     :return: the VecEnv.
     """
     if n_envs < 1:
         raise ValueError(f"n_envs must be at least 1, got {n_envs}")
     name = _normalize_env_id(env_id)
     _scenario_kwargs(name, continuous_actions, env_kwargs)  # validate here, not inside a subprocess
+    if batched and vec_env_cls is not None:
+        raise ValueError(f"batched=True builds its own VecEnv; do not pass vec_env_cls={vec_env_cls!r} with it")
 
     # SB3's make_vec_env always adds a Monitor, so the (small) loop is ours to make `monitor` optional
     def make_env(rank: int) -> Callable[[], gym.Env]:
@@ -138,7 +145,14 @@ def make_marl_env(
 
         return _init
 
-    vec_env = (vec_env_cls or DummyVecEnv)([make_env(rank) for rank in range(n_envs)])
+    if batched:
+        from .batched_mpe import BatchedMPEVecEnv  # local: it builds a template env through this module
+
+        vec_env: VecEnv = BatchedMPEVecEnv(name, n_envs, continuous_actions, env_kwargs, monitor)
+        if seed is not None:
+            vec_env.action_space.seed(seed)  # as make_env seeds env 0's, which is the DummyVecEnv's
+    else:
+        vec_env = (vec_env_cls or DummyVecEnv)([make_env(rank) for rank in range(n_envs)])
     # the env seeds are applied at the next reset (VecEnv.seed semantics)
     vec_env.seed(seed)
     # how to build this env again (run states rebuild it, then restore its dynamic state)
@@ -149,6 +163,8 @@ def make_marl_env(
         "env_kwargs": dict(env_kwargs or {}),
         "monitor": monitor,
     }
+    if batched:
+        vec_env.marl_env_spec["batched"] = True  # only then: specs of the other envs stay as they were
     return vec_env
 
 
