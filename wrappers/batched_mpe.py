@@ -154,6 +154,9 @@ class BatchedMPEVecEnv(VecEnv):
         self._others = np.array([[j for j in range(n) if j != i] for i in range(n)], dtype=np.int64).reshape(n, n - 1)
         sizes = np.array([float(agent.size) for agent in agents])
         self._dist_min = sizes[:, None] + sizes[self._others]  # entity_a.size + entity_b.size, per pair
+        # fixed per step: cached (the layout builds new arrays at every call)
+        self._real_actions = template.agent_layout.act_mask().astype(bool)
+        self._n_choices = np.asarray(template.agent_layout.act_dims, dtype=np.int64)
         obs_dim = 4 + 2 * len(landmarks) + (2 + self._dim_c) * (n - 1)
         if template.agent_layout.obs_dims != (obs_dim,) * n:
             raise ValueError(
@@ -196,7 +199,7 @@ class BatchedMPEVecEnv(VecEnv):
         # mpe2 World.apply_environment_force: a soft contact force between every pair of agents
         # (landmarks do not collide), added to agent i's force in the order j = 0, 1, ... (j != i).
         if n_others:
-            delta = pos[:, :, None, :] - pos[:, self._others, :]  # p_i - p_j, [n_envs, n, n - 1, 2]
+            delta = pos[:, :, None, :] - pos[:, self._others]  # p_i - p_j, [n_envs, n, n - 1, 2]
             dist = np.sqrt(delta[..., 0] * delta[..., 0] + delta[..., 1] * delta[..., 1])
             k = self._contact_margin
             penetration = np.logaddexp(0.0, -(dist - self._dist_min) / k) * k
@@ -295,18 +298,16 @@ class BatchedMPEVecEnv(VecEnv):
 
     def _action_forces(self, actions: Any) -> np.ndarray:
         """Check the joint actions like ``MultiAgentJointEnv`` and map them to forces like mpe2's ``_set_action``."""
-        layout = self.agent_layout
         actions = np.asarray(actions)
         expected = (self.num_envs, *self.action_space.shape)
         if actions.shape != expected:
             raise ValueError(f"actions have shape {actions.shape} but this VecEnv expects {expected}")
-        if not np.issubdtype(actions.dtype, np.number) or np.issubdtype(actions.dtype, np.complexfloating):
+        if actions.dtype.kind not in "iuf":  # integers and floats, what MultiAgentJointEnv accepts
             raise ValueError(f"actions must hold real numbers, got dtype {actions.dtype}")
         forces = np.zeros((self.num_envs, self._n_agents, 2))
         if self._continuous:
             actions = actions.astype(np.float32)
-            real = layout.act_mask().astype(bool)
-            if not np.isfinite(actions[:, real]).all():
+            if not np.isfinite(actions[:, self._real_actions]).all():
                 raise ValueError("actions have NaN/inf entries")
             # the joint env clips quietly (float32, as its Box); mpe2 then takes [no-op, -x, +x, -y, +y]
             # and subtracts in float32, before adding to its float64 zeros
@@ -314,27 +315,26 @@ class BatchedMPEVecEnv(VecEnv):
             forces[..., 0] += actions[..., 2] - actions[..., 1]
             forces[..., 1] += actions[..., 4] - actions[..., 3]
         else:
-            if np.issubdtype(actions.dtype, np.floating) and not np.all(
-                np.isfinite(actions) & (actions == np.round(actions))
-            ):
+            if actions.dtype.kind == "f" and not np.all(np.isfinite(actions) & (actions == np.round(actions))):
                 raise ValueError("discrete actions must hold whole numbers")
             choices = actions.astype(np.int64)
-            if ((choices < 0) | (choices >= np.asarray(layout.act_dims))).any():
-                raise ValueError(f"discrete actions out of range (valid choices: 0 .. n-1 with n = {list(layout.act_dims)})")
+            if ((choices < 0) | (choices >= self._n_choices)).any():
+                raise ValueError(
+                    f"discrete actions out of range (valid choices: 0 .. n-1 with n = {self._n_choices.tolist()})"
+                )
             # mpe2: 1 -> -x, 2 -> +x, 3 -> -y, 4 -> +y, 0 -> no move
             forces[..., 0] = np.where(choices == 1, -1.0, np.where(choices == 2, 1.0, 0.0))
             forces[..., 1] = np.where(choices == 3, -1.0, np.where(choices == 4, 1.0, 0.0))
         forces *= self._sensitivity[:, None]
         return forces
 
-    @staticmethod
-    def _relative_positions(pos: np.ndarray, landmarks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """What the observations hold: landmark - agent and (fancy-indexed) other agent - agent."""
-        return landmarks[:, None, :, :] - pos[:, :, None, :], pos[:, None, :, :] - pos[:, :, None, :]
+    def _relative_positions(self, pos: np.ndarray, landmarks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """What the observations hold: landmark - agent ``[n_envs, n, n_landmarks, 2]`` and other agent -
+        agent ``[n_envs, n, n - 1, 2]`` (the others in index order)."""
+        return landmarks[:, None, :, :] - pos[:, :, None, :], pos[:, self._others] - pos[:, :, None, :]
 
-    def _rewards(self, rel_landmarks: np.ndarray, rel_agents: np.ndarray) -> np.ndarray:
+    def _rewards(self, rel_landmarks: np.ndarray, rel_others: np.ndarray) -> np.ndarray:
         """Per-agent rewards ``[n_envs, n_agents]`` (float64), as mpe2 combines simple_spread's."""
-        rel_others = rel_agents[:, np.arange(self._n_agents)[:, None], self._others]
         # |d| is sqrt(dx^2 + dy^2) whatever the sign of d, so these are mpe2's distances bit for bit
         landmark_dist = np.sqrt(rel_landmarks[..., 0] ** 2 + rel_landmarks[..., 1] ** 2)
         nearest = landmark_dist.min(axis=1)  # [n_envs, n_landmarks]
@@ -353,12 +353,11 @@ class BatchedMPEVecEnv(VecEnv):
         return (dist.min(axis=1) < self._capture_radius).all(axis=1)
 
     def _observation(
-        self, vel: np.ndarray, pos: np.ndarray, rel_landmarks: np.ndarray, rel_agents: np.ndarray
+        self, vel: np.ndarray, pos: np.ndarray, rel_landmarks: np.ndarray, rel_others: np.ndarray
     ) -> np.ndarray:
         """simple_spread's observation per agent, cast to float32 as mpe2's ``observe`` does."""
         n_envs, n_agents = pos.shape[:2]
         obs = np.zeros((n_envs, *self.observation_space.shape), dtype=np.float32)
-        rel_others = rel_agents[:, np.arange(n_agents)[:, None], self._others]
         # [p_vel, p_pos, landmark - agent ..., other - agent ..., other's communication (zeros: silent)]
         obs[..., 0:2] = vel
         obs[..., 2:4] = pos
@@ -414,16 +413,21 @@ class BatchedMPEVecEnv(VecEnv):
                 "episode_rewards": encoder.encode(self._episode_rewards, "running episode rewards"),
                 "total_steps": encoder.encode(self._total_steps, "Monitor total steps"),
                 "t_start": list(self._t_start),
-                "episode_returns": [encoder.encode(np.asarray(r, dtype=np.float64), "returns") for r in self._episode_returns],
-                "episode_lengths": [encoder.encode(np.asarray(r, dtype=np.int64), "lengths") for r in self._episode_lengths],
-                "episode_times": [encoder.encode(np.asarray(r, dtype=np.float64), "times") for r in self._episode_times],
+                **{
+                    key: [encoder.encode(np.asarray(history, dtype=dtype), key) for history in lists]
+                    for key, lists, dtype in (
+                        ("episode_returns", self._episode_returns, np.float64),
+                        ("episode_lengths", self._episode_lengths, np.int64),
+                        ("episode_times", self._episode_times, np.float64),
+                    )
+                },
             },
         }
 
     def set_state(self, state: dict[str, Any], decoder: StateDecoder) -> None:
         """Put this env (built with the same arguments as the saved one) in the state :meth:`get_state` gave."""
         if not isinstance(state, dict) or state.get("kind") != _STATE_KIND:
-            raise ValueError(f"run state {decoder.source!r} holds the state of another kind of VecEnv, not a batched one")
+            raise ValueError(f"run state {decoder.source!r} holds the state of another VecEnv, not of a batched one")
         saved = (state.get("env_id"), state.get("n_envs"), state.get("layout"))
         mine = (self.env_id, self.num_envs, self.agent_layout.to_dict())
         if saved != mine:
