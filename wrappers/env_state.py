@@ -12,6 +12,10 @@ velocities, same step counter, same random streams. What is captured, per env of
   state / action (positions, velocities, communication, colours, goals - as entity indices -, and
   scenario-specific attributes such as collect_treasure's holdings or its world generator).
 
+A :class:`~sb3_rmarl.wrappers.BatchedMPEVecEnv` holds its worlds in arrays: its own ``get_state`` /
+``set_state`` capture them (positions, velocities, step counters, each env's generator, Monitor
+statistics), and a state of one kind of VecEnv is never restored into the other.
+
 Anything of another kind (a ``SubprocVecEnv``, ``VecNormalize``, an unknown wrapper or a value of an
 unexpected type in the world) raises a ``ValueError``: a run state never resumes inexactly. Callables
 (e.g. a scripted agent's ``action_callback``) are behaviour, not state, and are left as built.
@@ -32,6 +36,7 @@ from supersuit.lambda_wrappers.observation_lambda import aec_observation_lambda
 
 from sb3_rmarl.common.state_codec import StateDecoder, StateEncoder
 
+from .batched_mpe import BatchedMPEVecEnv
 from .joint_env import MultiAgentJointEnv
 
 # PettingZoo / SuperSuit wrappers between the joint env and mpe2, with the attributes that change
@@ -60,12 +65,14 @@ _MONITOR_HISTORY = {"episode_returns": np.float64, "episode_lengths": np.int64, 
 
 
 def capture_vec_env_state(venv: Any, encoder: StateEncoder) -> dict[str, Any]:
-    """The dynamic state of a ``DummyVecEnv`` built by :func:`~sb3_rmarl.wrappers.make_marl_env`.
+    """The dynamic state of a ``DummyVecEnv`` / ``BatchedMPEVecEnv`` of :func:`~sb3_rmarl.wrappers.make_marl_env`.
 
     :param venv: the training VecEnv.
     :param encoder: receives the arrays; the returned tree is JSON-clean.
     :return: the state, for :func:`restore_vec_env_state`.
     """
+    if type(venv) is BatchedMPEVecEnv:  # exact type: a subclass may hold state get_state does not know
+        return venv.get_state(encoder)
     _check_vec_env(venv)
     return {
         "n_envs": venv.num_envs,
@@ -78,8 +85,16 @@ def capture_vec_env_state(venv: Any, encoder: StateEncoder) -> dict[str, Any]:
 def restore_vec_env_state(venv: Any, state: dict[str, Any], decoder: StateDecoder) -> None:
     """Put ``venv`` (built like the saved one, e.g. with the same :func:`make_marl_env` call) in the saved state.
 
-    The VecEnv is reset first, so that every wrapper is initialised, then overwritten.
+    A ``DummyVecEnv`` is reset first, so that every wrapper is initialised, then overwritten.
     """
+    if type(venv) is BatchedMPEVecEnv:
+        venv.set_state(state, decoder)
+        return
+    if "kind" in state:  # only BatchedMPEVecEnv.get_state writes a kind
+        raise ValueError(
+            f"run state {decoder.source!r} holds the state of a {state['kind']} env, not of a {type(venv).__name__}: "
+            "build the env with make_marl_env(..., batched=True)"
+        )
     _check_vec_env(venv)
     if state.get("n_envs") != venv.num_envs:
         raise ValueError(
@@ -95,8 +110,9 @@ def restore_vec_env_state(venv: Any, state: dict[str, Any], decoder: StateDecode
 def _check_vec_env(venv: Any) -> None:
     if type(venv) is not DummyVecEnv:
         raise ValueError(
-            f"a run state can only capture a DummyVecEnv of make_marl_env envs, not a {type(venv).__name__} "
-            "(its state lives in other processes or wrappers): build the env with make_marl_env's default vec_env_cls"
+            f"a run state can only capture a DummyVecEnv of make_marl_env envs (or a BatchedMPEVecEnv), not a "
+            f"{type(venv).__name__} (its state lives in other processes or wrappers): build the env with "
+            "make_marl_env's default vec_env_cls"
         )
 
 
