@@ -1,7 +1,7 @@
 """B1, learning overhead, and frames/s with vectorised envs, at the paper's update ratio, in one run.
 
     .venv/bin/python benchmarks/learning_overhead.py [--steps 30000] [--learning-starts 5000] [--n-envs 1 2 4]
-        [--benchmarl] [--threads 1] [--device cpu]
+        [--vec-envs subproc dummy batched] [--benchmarl] [--name learning_overhead] [--threads 1] [--device cpu]
 
 simple_spread (3 agents, continuous actions, 25-step episodes). A frame is one team step of one env.
 Every learner does one update of batch 1024 every 100 frames once ``--learning-starts`` frames are
@@ -10,15 +10,16 @@ collected (SB3's ``train_freq`` counts vec-env steps: ``train_freq = 100 / n_env
 - learning overhead (B1): the wall time of ``learn(steps)`` of MADDPG and of RMARL (20 GDA steps)
   with one env, divided by the wall time of stepping the same env (same wrappers, Monitor included)
   the same number of frames with random actions;
-- vectorised envs: MADDPG and random actions with ``n_envs`` envs, both as ``SubprocVecEnv`` (one
-  process per env) and as ``DummyVecEnv`` (stepped in turn in this process; the policy runs once per
-  vec-env step for all envs), frames per second;
+- vectorised envs: MADDPG and random actions with ``n_envs`` envs, as ``SubprocVecEnv`` (one
+  process per env), as ``DummyVecEnv`` (stepped in turn in this process; the policy runs once per
+  vec-env step for all envs) and, with ``--vec-envs ... batched``, as ``BatchedMPEVecEnv`` (all envs
+  stepped together as NumPy array operations, ``make_marl_env(batched=True)``), frames per second;
 - ``--benchmarl``: BenchMARL's MADDPG on VMAS simple_spread with 10 envs, same budget, run now from its
   own venv (``make benchmarl-venv``; ``benchmarks/peers_benchmarl.py``, whose own results file is left
   as it was), for the issue's target (MADDPG frames/s >= 1.5 x BenchMARL's).
 
 Env construction (and subprocess start-up) is outside the timings. Writes
-``benchmarks/results/learning_overhead.json`` and ``.md``.
+``benchmarks/results/<name>.json`` and ``.md`` (``--name``, ``learning_overhead`` by default).
 """
 
 from __future__ import annotations
@@ -41,10 +42,12 @@ BENCHMARL_PYTHON = ROOT / ".venv-benchmarl" / "bin" / "python"
 UPDATE_EVERY = 100  # frames per update (the paper's ratio)
 
 
-VEC_ENVS = {"dummy": DummyVecEnv, "subproc": SubprocVecEnv}
+VEC_ENVS = {"dummy": DummyVecEnv, "subproc": SubprocVecEnv, "batched": None}  # None: make_marl_env(batched=True)
 
 
 def _env(n_envs: int, vec_env: str):
+    if vec_env == "batched":
+        return make_marl_env("simple_spread_v3", n_envs=n_envs, seed=0, batched=True)
     return make_marl_env("simple_spread_v3", n_envs=n_envs, seed=0, vec_env_cls=VEC_ENVS[vec_env])
 
 
@@ -115,7 +118,15 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=30_000, help="frames per contestant")
     parser.add_argument("--learning-starts", type=int, default=5_000, help="frames before the first update")
     parser.add_argument("--n-envs", type=int, nargs="+", default=[1, 2, 4], help="env counts for MADDPG")
+    parser.add_argument(
+        "--vec-envs",
+        nargs="+",
+        choices=sorted(VEC_ENVS),
+        default=["subproc", "dummy"],
+        help="VecEnv kinds to time (subproc only for n_envs > 1; RMARL's B1 row with dummy, n_envs 1)",
+    )
     parser.add_argument("--benchmarl", action="store_true", help="also run BenchMARL (its own venv)")
+    parser.add_argument("--name", default="learning_overhead", help="results file name (e.g. for a smoke run)")
     common.add_common_options(parser)
     args = parser.parse_args()
     meta = common.setup(args)
@@ -137,11 +148,11 @@ def main() -> None:
 
     random_seconds = {}
     for n_envs in args.n_envs:
-        for vec_env in ("dummy",) if n_envs == 1 else ("subproc", "dummy"):
+        for vec_env in [kind for kind in args.vec_envs if n_envs > 1 or kind != "subproc"]:
             seconds = random_seconds[n_envs, vec_env] = time_random(steps, n_envs, vec_env)
             add("random actions", n_envs, vec_env, seconds, steps // n_envs * n_envs, 0)
             add("MADDPG", n_envs, vec_env, *time_learn(MADDPG, steps, warm_up, n_envs, vec_env, args.device))
-            if n_envs == 1:
+            if n_envs == 1 and vec_env == "dummy":
                 rmarl = time_learn(RMARL, steps, warm_up, n_envs, vec_env, args.device)
                 add("RMARL (20 GDA steps)", n_envs, vec_env, *rmarl)
     for row in rows:
@@ -152,7 +163,8 @@ def main() -> None:
     meta = common.finish(meta)
     table = [
         f"simple_spread, 3 agents, {steps} frames per contestant, one update of batch 1024 every {UPDATE_EVERY} "
-        f"frames after {warm_up}; vec env: subproc = SubprocVecEnv (one process per env), dummy = DummyVecEnv",
+        f"frames after {warm_up}; vec env: subproc = SubprocVecEnv (one process per env), dummy = DummyVecEnv, "
+        "batched = BatchedMPEVecEnv (all envs stepped as NumPy arrays, bit-identical episodes)",
         "",
         "| contestant | n_envs | vec env | frames/s | wall s | updates | time / random-action time (same envs) |",
         "|---|---|---|---|---|---|---|",
@@ -172,7 +184,7 @@ def main() -> None:
             "",
             f"Best MADDPG frames/s / BenchMARL's (this run): {data['best_maddpg_over_benchmarl']:.2f} (target >= 1.5)",
         ]
-    common.write("learning_overhead", meta, data, table)
+    common.write(args.name, meta, data, table)
 
 
 if __name__ == "__main__":
