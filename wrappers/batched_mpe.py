@@ -199,7 +199,10 @@ class BatchedMPEVecEnv(VecEnv):
         # mpe2 World.apply_environment_force: a soft contact force between every pair of agents
         # (landmarks do not collide), added to agent i's force in the order j = 0, 1, ... (j != i).
         if n_others:
+            # mpe2 computes each pair (a < b) once and gives b the negated force; p_b - p_a is exactly
+            # -(p_a - p_b) and the products keep the sign, so every ordered pair gets its own formula
             delta = pos[:, :, None, :] - pos[:, self._others]  # p_i - p_j, [n_envs, n, n - 1, 2]
+            # np.sqrt(np.sum(np.square(delta))) of a 2-vector is sqrt(dx * dx + dy * dy), bit for bit
             dist = np.sqrt(delta[..., 0] * delta[..., 0] + delta[..., 1] * delta[..., 1])
             k = self._contact_margin
             penetration = np.logaddexp(0.0, -(dist - self._dist_min) / k) * k
