@@ -1,12 +1,14 @@
 """B4, the paper-scale run: one RMARL run of 250k steps on simple_spread, wall time and peak memory.
 
-    timeout 3600 .venv/bin/python benchmarks/paper_scale_rmarl.py [--steps 250000] [--n-envs 1] [--gda-backend auto]
-        [--threads 1] [--device cpu]
+    timeout 3600 .venv/bin/python benchmarks/paper_scale_rmarl.py [--steps 250000] [--n-envs 1]
+        [--vec-env dummy|subproc|batched] [--gda-backend auto] [--threads 1] [--device cpu]
 
 The paper's Table I settings (the RMARL defaults: 20 simultaneous GDA steps, one update of batch 1024
 every 100 frames once 1024 x 25 frames are collected, d = 1), so 2,475 updates in 250k frames. With
-``--n-envs k > 1`` the envs run in subprocesses (``SubprocVecEnv``) and ``train_freq = 100 / k`` keeps one
-update per 100 frames. Reported: the wall time of ``learn`` (environment included), the part of it
+``--n-envs k > 1``, ``train_freq = 100 / k`` keeps one update per 100 frames; the envs are a ``DummyVecEnv``
+(default for one env), ``SubprocVecEnv`` (default for several, one process per env) or, with ``--vec-env
+batched``, one ``BatchedMPEVecEnv`` (all envs stepped as NumPy arrays, bit-identical episodes).
+Reported: the wall time of ``learn`` (environment included), the part of it
 spent in ``train``, peak resident memory of this process (and of its env subprocesses), and the mean
 team reward of the last 100 training episodes (a sanity check, not a result). Writes
 ``benchmarks/results/paper_scale_rmarl.json`` and ``.md``.
@@ -32,6 +34,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=250_000)
     parser.add_argument("--n-envs", type=int, default=1)
+    parser.add_argument("--vec-env", choices=["dummy", "subproc", "batched"], default=None)
     parser.add_argument("--gda-backend", default="auto", choices=["auto", "fused", "autograd"])
     parser.add_argument("--seed", type=int, default=0)
     common.add_common_options(parser)
@@ -39,8 +42,12 @@ def main() -> None:
     if UPDATE_EVERY % args.n_envs:
         parser.error(f"--n-envs must divide {UPDATE_EVERY}")
     meta = common.setup(args)
-    vec_env_cls = DummyVecEnv if args.n_envs == 1 else SubprocVecEnv
-    env = make_marl_env("simple_spread_v3", n_envs=args.n_envs, seed=args.seed, vec_env_cls=vec_env_cls)
+    vec_env = args.vec_env or ("dummy" if args.n_envs == 1 else "subproc")
+    if vec_env == "batched":
+        env = make_marl_env("simple_spread_v3", n_envs=args.n_envs, seed=args.seed, batched=True)
+    else:
+        vec_env_cls = DummyVecEnv if vec_env == "dummy" else SubprocVecEnv
+        env = make_marl_env("simple_spread_v3", n_envs=args.n_envs, seed=args.seed, vec_env_cls=vec_env_cls)
     model = RMARL(
         "MlpPolicy",
         env,
@@ -70,6 +77,7 @@ def main() -> None:
         "steps": model.num_timesteps,
         "updates": model._n_updates,
         "n_envs": args.n_envs,
+        "vec_env": vec_env,
         "gda_backend": args.gda_backend,
         "wall_s": wall,
         "train_s": train_seconds,
@@ -86,7 +94,7 @@ def main() -> None:
     verdict = f"< 360 s: {verdict}"
     table = [
         f"One RMARL run (20 simultaneous GDA steps, Table I settings) on simple_spread, {result['steps']} frames, "
-        f"{result['updates']} updates, n_envs {args.n_envs}, GDA backend {args.gda_backend}",
+        f"{result['updates']} updates, n_envs {args.n_envs} ({vec_env}), GDA backend {args.gda_backend}",
         "",
         "| wall s | of which train s | collection + rest s | frames/s | peak RSS MiB (largest child process) | "
         "mean reward, last 100 episodes | target |",
