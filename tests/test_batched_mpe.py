@@ -317,3 +317,22 @@ def test_maddpg_run_state_on_the_batched_env_resumes_bit_identically(tmp_path):
     resumed.learn(260 - 140, reset_num_timesteps=False)
     assert_same_training(uninterrupted, resumed)
     assert_same_monitor(uninterrupted.env, resumed.env)
+
+
+def test_a_zoo_run_key_builds_the_batched_env_and_does_not_change_what_a_run_learned(tmp_path):
+    import yaml
+
+    from sb3_rmarl.zoo import grid
+    from sb3_rmarl.zoo.config import make_run_env
+
+    env = make_run_env("simple_spread_v3", {"n_envs": 4, "batched_env": True}, seed=0)
+    assert isinstance(env, BatchedMPEVecEnv) and env.num_envs == 4
+    with pytest.raises(ValueError, match="batched_env must be true or false, got 'yes'"):
+        make_run_env("simple_spread_v3", {"batched_env": "yes"}, seed=0)
+    # a run trained on the DummyVecEnv counts as trained with the batched env (same episodes) ...
+    config = tmp_path / "config.yml"
+    config.write_text(yaml.safe_dump({"n_timesteps": 100, "batch_size": 32}))
+    grid.check_trained_with([("run", config, {"n_timesteps": 100, "batch_size": 32, "batched_env": True})])
+    # ... but not with other hyperparameters
+    with pytest.raises(ValueError, match=r"run was trained with other hyperparameters \(changed: batch_size\)"):
+        grid.check_trained_with([("run", config, {"n_timesteps": 100, "batch_size": 64, "batched_env": True})])

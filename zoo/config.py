@@ -21,7 +21,7 @@ from sb3_rmarl.wrappers import MPE_ENV_IDS
 
 HYPERPARAMS_DIR = Path(__file__).parent / "hyperparams"
 # Keys that configure the run, not the algorithm's constructor.
-RUN_KEYS = {"n_timesteps", "n_envs", "env_kwargs", "continuous_actions"}
+RUN_KEYS = {"n_timesteps", "n_envs", "env_kwargs", "continuous_actions", "batched_env"}
 # Constructor arguments the zoo sets itself (from the command line), never from a file.
 RESERVED_KEYS = {"policy", "env", "seed", "device", "verbose", "tensorboard_log", "_init_setup_model"}
 
@@ -148,6 +148,24 @@ def parse_overrides(items: list[str] | None) -> dict[str, Any]:
         except yaml.YAMLError as error:
             raise ValueError(f"override {item!r}: value is not valid YAML: {str(error).splitlines()[0]}") from None
     return overrides
+
+
+def make_run_env(env_id: str, run: dict[str, Any], seed: int | None) -> Any:
+    """The training VecEnv of a run's keys: ``n_envs`` envs of ``env_id``, as a ``DummyVecEnv`` or, with
+    ``batched_env: true``, one ``BatchedMPEVecEnv`` (the same episodes, stepped as NumPy arrays)."""
+    from sb3_rmarl.wrappers import make_marl_env
+
+    batched = run.get("batched_env", False)
+    if not isinstance(batched, bool):
+        raise ValueError(f"batched_env must be true or false, got {batched!r}")
+    return make_marl_env(
+        env_id,
+        n_envs=int(run.get("n_envs", 1)),
+        seed=seed,
+        continuous_actions=run.get("continuous_actions", True),
+        env_kwargs=run.get("env_kwargs"),
+        batched=batched,
+    )
 
 
 def split_run_keys(hyperparams: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:

@@ -253,6 +253,21 @@ def accumulated_wall_time(report: Path, start: float) -> float:
     return float(earlier) + time.perf_counter() - start
 
 
+# run keys that change how a training executes, never what it learns (a batched env steps the same
+# episodes bit for bit): a finished run counts as trained with the current hyperparameters without them
+EXECUTION_ONLY_KEYS = ("batched_env",)
+
+
+def learning_config(hyperparams: dict[str, Any] | None) -> dict[str, Any] | None:
+    """``hyperparams`` as YAML reads them back, without :data:`EXECUTION_ONLY_KEYS`."""
+    import yaml
+
+    if hyperparams is None:
+        return None
+    normalised = yaml.safe_load(yaml.safe_dump(hyperparams))
+    return {key: value for key, value in normalised.items() if key not in EXECUTION_ONLY_KEYS}
+
+
 def check_trained_with(runs: list[tuple[str, Path, dict[str, Any]]]) -> None:
     """Refuse a rerun whose hyperparameters differ from those a finished training was run with.
 
@@ -262,8 +277,8 @@ def check_trained_with(runs: list[tuple[str, Path, dict[str, Any]]]) -> None:
     import yaml
 
     for key, config_path, expected in runs:
-        recorded = yaml.safe_load(config_path.read_text()) if config_path.is_file() else None
-        expected = yaml.safe_load(yaml.safe_dump(expected))  # the same normalisation as the file
+        recorded = learning_config(yaml.safe_load(config_path.read_text())) if config_path.is_file() else None
+        expected = learning_config(expected)  # the same normalisation as the file
         if recorded != expected:
             changed = sorted(k for k in {**(recorded or {}), **expected} if (recorded or {}).get(k) != expected.get(k))
             raise ValueError(

@@ -188,8 +188,7 @@ def train_run(
     from sb3_rmarl.common.callbacks import EpisodeRecorder
     from sb3_rmarl.common.resume import load_run_state, remaining_timesteps, save_run_state
     from sb3_rmarl.common.reward_scale import has_paper_scale, to_paper_scale
-    from sb3_rmarl.wrappers import make_marl_env
-    from sb3_rmarl.zoo.config import split_run_keys
+    from sb3_rmarl.zoo.config import make_run_env, split_run_keys
     from sb3_rmarl.zoo.experiment import write_yaml
 
     folder.mkdir(parents=True, exist_ok=True)
@@ -197,13 +196,7 @@ def train_run(
     run, kwargs = split_run_keys(hyperparams)
 
     def make_env():
-        return make_marl_env(
-            env_id,
-            n_envs=int(run.get("n_envs", 1)),
-            seed=seed,
-            continuous_actions=run.get("continuous_actions", True),
-            env_kwargs=run.get("env_kwargs"),
-        )
+        return make_run_env(env_id, run, seed)
 
     algo = algorithm_class(algo_name)
     recorder, earlier_seconds, model = EpisodeRecorder(), 0.0, None

@@ -415,8 +415,8 @@ def reuse_reproduce_runs(reproduce_dir: Path, jobs: list[MatrixJob], settings: M
         source = reproduce_dir / "runs" / job.env_id / f"{job.victim}_{_REPRODUCE_CONDITION[job.victim]}_s{job.seed}"
         if not (source / "train.json").is_file():
             continue
-        expected = yaml.safe_load(yaml.safe_dump(job.hyperparams(settings)))
-        if yaml.safe_load((source / "config.yml").read_text()) != expected:
+        expected = grid.learning_config(job.hyperparams(settings))
+        if grid.learning_config(yaml.safe_load((source / "config.yml").read_text())) != expected:
             continue
         target = job.run_dir(settings.output)
         target.mkdir(parents=True, exist_ok=True)

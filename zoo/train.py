@@ -22,6 +22,7 @@ from sb3_rmarl.zoo.config import (
     algorithm_class,
     check_env_id,
     load_hyperparams,
+    make_run_env,
     parse_overrides,
     split_run_keys,
     validate_keys,
@@ -194,13 +195,7 @@ def train(args: argparse.Namespace) -> Path:
 
 
 def make_train_env(args: argparse.Namespace, run: dict[str, Any]) -> VecEnv:
-    return make_marl_env(
-        args.env,
-        n_envs=int(run.get("n_envs", 1)),
-        seed=args.seed,
-        continuous_actions=run.get("continuous_actions", True),
-        env_kwargs=run.get("env_kwargs"),
-    )
+    return make_run_env(args.env, run, args.seed)
 
 
 def learn(
