@@ -11,7 +11,7 @@ batched``, one ``BatchedMPEVecEnv`` (all envs stepped as NumPy arrays, bit-ident
 Reported: the wall time of ``learn`` (environment included), the part of it
 spent in ``train``, peak resident memory of this process (and of its env subprocesses), and the mean
 team reward of the last 100 training episodes (a sanity check, not a result). Writes
-``benchmarks/results/paper_scale_rmarl.json`` and ``.md``.
+``benchmarks/results/<--name>.json`` and ``.md`` (``paper_scale_rmarl`` by default).
 """
 
 from __future__ import annotations
@@ -37,6 +37,7 @@ def main() -> None:
     parser.add_argument("--vec-env", choices=["dummy", "subproc", "batched"], default=None)
     parser.add_argument("--gda-backend", default="auto", choices=["auto", "fused", "autograd"])
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--name", default="paper_scale_rmarl", help="results file name under benchmarks/results/")
     common.add_common_options(parser)
     args = parser.parse_args()
     if UPDATE_EVERY % args.n_envs:
@@ -103,7 +104,7 @@ def main() -> None:
         f"{result['peak_rss_mib']:.0f} ({result['peak_rss_children_mib']:.0f}) | "
         f"{result['mean_reward_last_100_episodes']:.1f} | {verdict} |",
     ]
-    common.write("paper_scale_rmarl", meta, result, table)
+    common.write(args.name, meta, result, table)
 
 
 if __name__ == "__main__":
