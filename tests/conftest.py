@@ -1,3 +1,6 @@
+import gc
+import warnings
+
 import pytest
 import torch as th
 
@@ -11,3 +14,13 @@ FAST_KWARGS = {"learning_starts": 500, "batch_size": 64, "train_freq": 10, "buff
 @pytest.fixture
 def fast_kwargs():
     return dict(FAST_KWARGS)
+
+
+@pytest.fixture
+def no_leaked_files():
+    """Fail the test if it leaves a file open (a ResourceWarning when the handle is collected)."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ResourceWarning)
+        yield
+        gc.collect()
+    assert [str(w.message) for w in caught if issubclass(w.category, ResourceWarning)] == []

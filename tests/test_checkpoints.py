@@ -215,6 +215,7 @@ def test_every_checkpoint_kind_refuses_a_pickle_payload_and_a_truncated_file(kin
         load(truncated)
 
 
+@pytest.mark.usefixtures("no_leaked_files")  # the refusals close what they opened
 def test_a_replay_buffer_with_pickled_objects_is_refused_without_running_them(trained, tmp_path):
     model, _ = trained
     model.save_replay_buffer(tmp_path / "buffer.npz")

@@ -242,6 +242,7 @@ def _break(folder, relative_path, payload):
         (lambda f: (f / "state_000001" / "replay_buffer.npz").unlink(), "has no replay_buffer.npz"),
     ],
 )
+@pytest.mark.usefixtures("no_leaked_files")  # the refusal closes what it opened
 def test_a_missing_corrupt_or_foreign_run_state_is_refused_in_one_line(saved_run, tmp_path, damage, message):
     folder = tmp_path / "run"
     shutil.copytree(saved_run, folder)

@@ -149,7 +149,8 @@ class MultiAgentReplayBuffer(BaseBuffer):
             raise
 
     def _load(self, path: str | os.PathLike) -> None:
-        with np.load(path, allow_pickle=False) as archive:
+        # our own file handle: np.load leaks the one it opens when the archive is not a valid zip
+        with open(path, "rb") as file, np.load(file, allow_pickle=False) as archive:
             missing = {"meta", "layout", *self._ARRAYS} - set(archive.files)
             if missing:
                 raise ValueError(f"{path} is not a replay buffer of sb3_rmarl: missing {sorted(missing)}")

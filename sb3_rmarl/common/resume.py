@@ -283,7 +283,8 @@ def _read(folder: Path) -> tuple[Path, dict[str, Any], dict[str, np.ndarray]]:
         )
     arrays_path = path / ARRAYS_FILE
     try:
-        with np.load(arrays_path, allow_pickle=False) as archive:
+        # our own file handle: np.load leaks the one it opens when the archive is not a valid zip
+        with open(arrays_path, "rb") as file, np.load(file, allow_pickle=False) as archive:
             arrays = {key: archive[key] for key in archive.files}
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
         raise ValueError(f"run state {str(arrays_path)!r} cannot be read safely: {error}") from None
