@@ -172,7 +172,11 @@ def test_a_signal_stops_the_grid_cleanly_and_the_rerun_redoes_nothing(tmp_path, 
     command = reproduce_command(yaml_dir, output, *SIGNAL_GRID)
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 300
-    while not list(output.glob("runs/*/*/train.json")) and time.monotonic() < deadline:
+    # a training finished and the next one in flight (config.yml is the first file a training writes):
+    # a signal between two jobs would stop the grid with no run state to resume
+    while time.monotonic() < deadline and not (
+        list(output.glob("runs/*/*/train.json")) and len(list(output.glob("runs/*/*/config.yml"))) >= 2
+    ):
         time.sleep(0.05)
     process.send_signal(stop_signal)
     stdout, stderr = process.communicate(timeout=300)
