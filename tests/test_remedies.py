@@ -265,6 +265,7 @@ def test_every_option_has_a_yaml_variant():
         "stochastic": "adversary_noise_std",
         "worst_case_half_clean": "worst_case_steps",
         "worst_case_quarter_clean": "worst_case_steps",
+        "worst_case_mostly_clean": "worst_case_steps",
     }
     for variant, option in variants.items():
         hyperparams = load_hyperparams("rmarl", "simple_spread_v3", variant=variant)

@@ -48,6 +48,7 @@ simple_speaker_listener_v4:  # cooperative communication (CC), a paper scenario:
 
 simple_spread_v3:  # cooperative navigation (CN), a paper scenario: Table I values
   n_timesteps: 250000
+  batched_env: true  # the same episodes as mpe2's env, stepped as NumPy arrays (wrappers/batched_mpe.py)
 
 simple_tag_v3:
   n_timesteps: 250000

@@ -50,6 +50,7 @@ simple_speaker_listener_v4:  # cooperative communication (CC), a paper scenario:
 
 simple_spread_v3:  # cooperative navigation (CN), a paper scenario: Table I values
   n_timesteps: 250000
+  batched_env: true  # the same episodes as mpe2's env, stepped as NumPy arrays (wrappers/batched_mpe.py)
 
 simple_tag_v3:
   n_timesteps: 250000
@@ -85,4 +86,7 @@ variants:
     worst_case_steps: 5
   worst_case_quarter_clean:
     clean_observation_prob: 0.25
+    worst_case_steps: 5
+  worst_case_mostly_clean:  # three quarters clean: less clean cost than worst_case_half_clean
+    clean_observation_prob: 0.75
     worst_case_steps: 5
