@@ -143,12 +143,131 @@ def test_whole_updates_equal_autograd(gda_mode):
         th.testing.assert_close(fused[name], reference[name], rtol=1e-4, atol=1e-6, msg=name)
 
 
+# the options against co-adaptation that the fused step runs (population snapshots every update)
+REMEDIES = {
+    "clean half of the samples": {"clean_observation_prob": 0.5},
+    "random radius, alternating": {"random_radius": True, "gda_mode": "alternating"},
+    "league": {"adversary_population": 2, "adversary_snapshot_interval": 1},
+    "worst case, clean quarter": {"worst_case_steps": 2, "clean_observation_prob": 0.25},
+}
+
+
+def test_a_clean_and_random_radius_step_equals_autograd():
+    """The per-sample scale: drawn at the same point of the random stream, on the actor's input and
+    on the adversary's gradient alike (padded team: the masks apply too)."""
+    model = _model("simple_speaker_listener_v4", clean_observation_prob=0.4, random_radius=True)
+    batch = model.replay_buffer.sample(128)
+    context = model._gda_context(batch)
+    model.critic.requires_grad_(False)
+    mean_q, regularizer, expected = _reference_simultaneous(model, batch, context, seed=5)
+    fused = FusedGDAStep(model.policy, model.actor_regularization)
+    fused.prepare(batch.observations, context)
+    th.manual_seed(5)
+    fused_q, fused_regularizer, _ = fused.step(actor_grads=True, adversary_grads=True, regularize=True)
+    scale = fused.scale.flatten()
+    assert 0.25 < float((scale == 0).float().mean()) < 0.55 and 0 < float(scale.max()) < 1  # both options drawn
+    th.testing.assert_close(fused_q, mean_q, **TOLERANCE)
+    th.testing.assert_close(fused_regularizer, regularizer, **TOLERANCE)
+    for name, grad in _grads({"actor": model.actor, "adversary": model.adversary}).items():
+        assert expected[name].abs().max() > 0, name
+        th.testing.assert_close(grad, expected[name], **TOLERANCE, msg=name)
+
+
+@pytest.mark.parametrize("against", ["opponent", "fixed direction"])
+def test_an_actor_half_step_against_a_snapshot_or_a_fixed_direction_equals_autograd(against):
+    model = _model("simple_speaker_listener_v4", clean_observation_prob=0.3)
+    batch = model.replay_buffer.sample(128)
+    context = model._gda_context(batch)
+    model.critic.requires_grad_(False)
+    opponent = copy.deepcopy(model.adversary).requires_grad_(False)
+    for param in opponent.parameters():
+        param.add_(th.randn_like(param))  # far from the current adversary
+    direction = None
+    if against == "fixed direction":
+        direction = (th.rand_like(batch.observations) * 2 - 1) * model.policy.actor.input_mask.transpose(0, 1)
+        opponent = None
+    th.manual_seed(4)
+    model.actor.optimizer.zero_grad(set_to_none=True)
+    model.adversary.requires_grad_(False)
+    mean_q, regularizer = model._gda_forward(batch, context, opponent=opponent, actor_direction=direction)
+    (-mean_q + model.actor_regularization * regularizer).sum().backward()
+    model.adversary.requires_grad_(True)
+    expected = _grads({"actor": model.actor})
+    fused = FusedGDAStep(model.policy, model.actor_regularization)
+    fused.prepare(batch.observations, context)
+    th.manual_seed(4)
+    fused_q, _, _ = fused.step(
+        actor_grads=True, adversary_grads=False, regularize=True, opponent=opponent, fixed_direction=direction
+    )
+    th.testing.assert_close(fused_q, mean_q.detach(), **TOLERANCE)
+    for name, grad in _grads({"actor": model.actor}).items():
+        th.testing.assert_close(grad, expected[name], **TOLERANCE, msg=name)
+    with pytest.raises(ValueError, match="adversary gradients need the adversary's own perturbation"):
+        fused.step(
+            actor_grads=True, adversary_grads=True, regularize=True, opponent=opponent, fixed_direction=direction
+        )
+
+
+def test_the_fused_worst_case_is_the_reference_worst_case():
+    """The same PGD from the same random start and Gumbel draws: every sign agrees unless a gradient
+    entry sits at rounding level, so the directions are equal (padded team: padding stays 0)."""
+    from sb3_rmarl.rmarl.remedies import critic_worst_case_direction
+
+    model = _model("simple_speaker_listener_v4", worst_case_steps=3)
+    batch = model.replay_buffer.sample(128)
+    context = model._gda_context(batch)
+    model.critic.requires_grad_(False)
+    th.manual_seed(6)
+    expected = critic_worst_case_direction(model.policy, batch.observations, context, steps=3)
+    stream_after_reference = th.rand(3)
+    fused = FusedGDAStep(model.policy, model.actor_regularization)
+    fused.prepare(batch.observations, context)
+    th.manual_seed(6)
+    got = fused.worst_case_direction(steps=3)
+    assert th.equal(th.rand(3), stream_after_reference)  # the same draws, in the same order
+    assert got.shape == batch.observations.shape
+    padding = model.policy.actor.input_mask.transpose(0, 1) == 0
+    assert bool(padding.any()) and bool((got.masked_select(padding.expand_as(got)) == 0).all())
+    assert float(got.abs().max()) <= 1.0
+    assert float((got == expected).float().mean()) > 0.999
+
+
+@pytest.mark.parametrize("remedy", list(REMEDIES))
+def test_whole_updates_with_a_remedy_equal_autograd(remedy):
+    """The fused step under each option it runs: the same updates as the autograd reference, and
+    the population's snapshots and draws in step."""
+    models = {}
+    for backend in ("autograd", "fused"):
+        model = RMARL(
+            "MlpPolicy",
+            make_marl_env("simple_spread_v3", seed=0),
+            seed=0,
+            gda_backend=backend,
+            learning_starts=10**9,
+            batch_size=128,
+            gda_steps=4,
+            **REMEDIES[remedy],
+        )
+        assert (model._fused_gda_step() is not None) == (backend == "fused")
+        model.learn(400)
+        th.manual_seed(11)
+        np.random.seed(11)
+        model.train(4, 128)
+        models[backend] = model
+    reference, fused = models["autograd"].policy.state_dict(), models["fused"].policy.state_dict()
+    assert reference.keys() == fused.keys()
+    for name in reference:
+        th.testing.assert_close(fused[name], reference[name], rtol=1e-4, atol=1e-6, msg=name)
+
+
 def test_unsupported_policies_fall_back_to_autograd():
     model = RMARL("MlpPolicy", make_marl_env("simple_spread_v3"), seed=0, adversary_noise_std=0.5)
     assert "adversary_noise_std" in fused_gda_unsupported(model.policy)
     assert model._fused_gda_step() is None
     elu = RMARL("MlpPolicy", make_marl_env("simple_spread_v3"), seed=0, policy_kwargs={"activation_fn": "elu"})
     assert elu._fused_gda_step() is None
+    smooth = RMARL("MlpPolicy", make_marl_env("simple_spread_v3"), seed=0, smoothness_coef=0.5)
+    assert "smoothness_coef" in smooth._fused_unsupported() and smooth._fused_gda_step() is None
     with pytest.raises(ValueError, match="does not support"):
         RMARL("MlpPolicy", make_marl_env("simple_spread_v3"), adversary_noise_std=0.5, gda_backend="fused")
     with pytest.raises(ValueError, match="Unknown gda_backend"):

@@ -7,6 +7,7 @@ import torch as th
 from sb3_rmarl import RMARL
 from sb3_rmarl.common.resume import load_run_state, save_run_state
 from sb3_rmarl.rmarl import rmarl as rmarl_module
+from sb3_rmarl.rmarl.fused_gda import FusedGDAStep
 from sb3_rmarl.rmarl.remedies import (
     AdversaryPopulation,
     critic_worst_case_direction,
@@ -168,29 +169,48 @@ def test_the_critic_worst_case_stays_in_the_ball_and_lowers_every_agents_value()
     assert all(p.grad is None for p in model.policy.parameters())  # finding it touched no gradient
 
 
-def test_worst_case_training_shows_the_actors_the_worst_case_and_trains_the_adversary_on_its_own(monkeypatch):
-    model = make_model(worst_case_steps=2)
+def record_calls(monkeypatch, owner, name, log, pick):
+    """Wrap ``owner.name`` so that each call appends ``pick(result, kwargs)`` to ``log``."""
+    function = getattr(owner, name)
+
+    def recorded(*args, **kwargs):
+        result = function(*args, **kwargs)
+        log.append(pick(result, kwargs))
+        return result
+
+    monkeypatch.setattr(owner, name, recorded)
+
+
+@pytest.mark.parametrize("gda_backend", ["autograd", "fused"])
+def test_worst_case_training_shows_the_actors_the_worst_case_and_trains_the_adversary_on_its_own(
+    monkeypatch, gda_backend
+):
+    model = make_model(worst_case_steps=2, gda_backend=gda_backend)
     model.learn(150)  # fills the buffer past learning_starts
-    worst_cases, forwards = [], []
-    find_worst_case, gda_forward = rmarl_module.critic_worst_case_direction, model._gda_forward
-
-    def recorded_worst_case(*args):
-        worst_cases.append(find_worst_case(*args))
-        return worst_cases[-1]
-
-    def recorded_forward(*args, **kwargs):
-        forwards.append(kwargs.get("actor_direction"))
-        return gda_forward(*args, **kwargs)
-
-    monkeypatch.setattr(rmarl_module, "critic_worst_case_direction", recorded_worst_case)
-    monkeypatch.setattr(model, "_gda_forward", recorded_forward)
+    worst_cases, directions = [], []
+    # where each backend finds the worst case, and the call that perturbs the actor's input in each half-step
+    if gda_backend == "autograd":
+        finder, perturber, direction_key = (
+            (rmarl_module, "critic_worst_case_direction"),
+            (model, "_gda_forward"),
+            "actor_direction",
+        )
+    else:
+        finder, perturber, direction_key = (
+            (FusedGDAStep, "worst_case_direction"),
+            (FusedGDAStep, "step"),
+            "fixed_direction",
+        )
+    record_calls(monkeypatch, *finder, worst_cases, lambda result, kwargs: result)
+    record_calls(monkeypatch, *perturber, directions, lambda result, kwargs: kwargs.get(direction_key))
     actor, adversary = ([p.detach().clone() for p in module.parameters()] for module in (model.actor, model.adversary))
     model.train(gradient_steps=1, batch_size=32)
+    assert (model._fused_gda_step() is not None) == (gda_backend == "fused")
     assert len(worst_cases) == 1  # once per update
     # each GDA step: the actor on the worst case, then the adversary on its own perturbation
-    assert len(forwards) == 2 * model.gda_steps
-    assert all(direction is worst_cases[0] for direction in forwards[0::2])
-    assert all(direction is None for direction in forwards[1::2])
+    assert len(directions) == 2 * model.gda_steps
+    assert all(direction is worst_cases[0] for direction in directions[0::2])
+    assert all(direction is None for direction in directions[1::2])
     assert not all(th.equal(a, b) for a, b in zip(actor, model.actor.parameters()))
     assert not all(th.equal(a, b) for a, b in zip(adversary, model.adversary.parameters()))
 
@@ -207,11 +227,22 @@ ALL_OPTIONS = {
 
 # the options the population excludes, with the rest
 WORST_CASE_OPTIONS = {**ALL_OPTIONS, "adversary_population": 0, "worst_case_steps": 2}
+# without the smoothness term and the adversary noise: the fused GDA step runs
+FUSED_OPTIONS = {
+    key: value for key, value in ALL_OPTIONS.items() if key not in ("smoothness_coef", "adversary_noise_std")
+}
+FUSED_WORST_CASE_OPTIONS = {"clean_observation_prob": 0.3, "adversary_population": 0, "worst_case_steps": 2}
 
 
-@pytest.mark.parametrize("options", [ALL_OPTIONS, WORST_CASE_OPTIONS], ids=["population", "worst_case"])
+@pytest.mark.parametrize(
+    "options",
+    [ALL_OPTIONS, WORST_CASE_OPTIONS, FUSED_OPTIONS, FUSED_WORST_CASE_OPTIONS],
+    ids=["population", "worst_case", "population, fused", "worst_case, fused"],
+)
 def test_a_run_with_every_option_resumes_bit_identically(tmp_path, options):
     uninterrupted = make_model(**options)
+    fused = "smoothness_coef" not in options
+    assert (uninterrupted._fused_gda_step() is not None) == fused
     uninterrupted.learn(500)
     stopped = make_model(**options)
     stopped.learn(250)

@@ -21,9 +21,15 @@ The Gumbel noise is drawn with the same call, shape and memory order as the refe
 (:func:`~sb3_rmarl.common.action_heads.gumbel_softmax_sample`), so both paths consume the random
 stream identically and agree to float rounding (``tests/test_fused_gda.py``).
 
+The options against co-adaptation (:mod:`~sb3_rmarl.rmarl.remedies`) that only change what the
+actor sees run here too: the per-sample clean/random-radius scale of the perturbation
+(:func:`~sb3_rmarl.rmarl.remedies.training_perturbation_scale`, drawn at the same point of the random
+stream as the reference draws it), an actor half-step against a population snapshot (``opponent``)
+or against a fixed direction (``fixed_direction``: the per-sample worst case).
+
 Supported: ReLU or tanh actors and critics, the ``gumbel_softmax`` (soft or straight-through hard)
 and ``deterministic`` heads, no adversary training noise. :func:`fused_gda_unsupported` names what
-is not; RMARL then uses the autograd reference.
+is not; RMARL then uses the autograd reference (as it does for the smoothness regulariser).
 """
 
 from __future__ import annotations
@@ -36,6 +42,7 @@ from torch import nn
 from sb3_rmarl.common.action_heads import _MASKED_LOGIT
 from sb3_rmarl.common.batched import BatchedLinear, BatchedMLP
 from sb3_rmarl.maddpg.policies import CriticContext
+from sb3_rmarl.rmarl.remedies import training_perturbation_scale
 
 if TYPE_CHECKING:
     from sb3_rmarl.rmarl.policies import RMARLPolicy
@@ -179,9 +186,13 @@ class _MLPBuffers:
         ]
         self.weight_grads, self.bias_grads = views[0::2], views[1::2]
 
-    def forward(self) -> th.Tensor:
-        """Run the network on ``inputs[0]`` (already filled and masked); return the last pre-activation."""
-        for depth, layer in enumerate(self.linears):
+    def forward(self, linears: list[BatchedLinear] | None = None) -> th.Tensor:
+        """Run the network on ``inputs[0]`` (already filled and masked); return the last pre-activation.
+
+        :param linears: the layers of another network of the same shapes (a population snapshot) to
+            run instead; the buffers then hold its activations (no weight gradients from them).
+        """
+        for depth, layer in enumerate(linears or self.linears):
             last = depth == len(self.linears) - 1
             out = self.output if last else self.inputs[depth + 1]
             _linear_(out, self.inputs[depth], layer.weight, layer.bias, None if last else self.kinds[depth])
@@ -251,6 +262,8 @@ class FusedGDAStep:
         self.critic_buffers = _MLPBuffers(policy.critic, batch_size, device, pool, with_input=False)
         n_agents, act_dim = policy.layout.n_agents, policy.layout.max_act_dim
         self.direction = th.empty(n_agents, batch_size, policy.layout.max_obs_dim, device=device)
+        self.scaled_direction = th.empty_like(self.direction)
+        self.scale: th.Tensor | None = None  # the last step's per-sample perturbation scale, [1, batch, 1]
         shape = (n_agents, batch_size, act_dim)
         self.soft, self.actions, self.own = (th.empty(shape, device=device) for _ in range(3))
         # the reference draws its Gumbel noise batch-major (rand_like of a contiguous [batch, n, act]
@@ -286,17 +299,47 @@ class FusedGDAStep:
         self.critic_top_rows = critic_top.weight.transpose(1, 2) * (1.0 / batch_size)
 
     # ----- forward ---------------------------------------------------------------------------------
-    def _forward(self) -> tuple[th.Tensor, th.Tensor]:
+    def _perturbation(
+        self, opponent: nn.Module | None, fixed_direction: th.Tensor | None, training_options: bool = True
+    ) -> th.Tensor:
+        """The direction the actor's input moves along, ``[n_agents, batch, obs]`` in ``[-1, 1]``.
+
+        ``tanh(P(o))`` of the adversary (or of ``opponent``), or ``fixed_direction``, kept in
+        :attr:`direction` for the adversary's backward; then the training options' per-sample scale
+        (:meth:`RMARLPolicy.training_direction`, drawn at the same point of the random stream).
+        """
+        policy = self.policy
+        if fixed_direction is not None:
+            self.direction.copy_(fixed_direction.transpose(0, 1))
+        else:
+            linears = None if opponent is None else [m for m in opponent.net if isinstance(m, BatchedLinear)]
+            adversary_out = _mask_(self.adversary_buffers.forward(linears), self.adversary_out_mask)
+            th.tanh(adversary_out, out=self.direction)
+        scale = None
+        if policy.training and training_options:
+            scale = training_perturbation_scale(
+                self.direction.shape[1], policy.clean_observation_prob, policy.random_radius, self.direction.device
+            )
+        self.scale = None if scale is None else scale.transpose(0, 1)  # agent-major: [1, batch, 1]
+        if self.scale is None:
+            return self.direction
+        return th.mul(self.direction, self.scale, out=self.scaled_direction)
+
+    def _forward(
+        self,
+        opponent: nn.Module | None = None,
+        fixed_direction: th.Tensor | None = None,
+        training_options: bool = True,
+    ) -> tuple[th.Tensor, th.Tensor]:
         """Mean Q^i ``[n_agents]`` and the regulariser ``[n_agents]``; fills every buffer for the backward."""
         policy = self.policy
-        adversary_out = _mask_(self.adversary_buffers.forward(), self.adversary_out_mask)
-        th.tanh(adversary_out, out=self.direction)
+        direction = self._perturbation(opponent, fixed_direction, training_options)
         actor_input = self.actor_buffers.inputs[0]
         # rho = o + d * tanh(P(o)) * mask, then the actor's own input mask: (rho * mask)
         if self.actor_mask is None:
-            th.add(self.observations, self.direction, alpha=policy.perturbation_radius, out=actor_input)
+            th.add(self.observations, direction, alpha=policy.perturbation_radius, out=actor_input)
         else:
-            th.mul(self.direction, self.actor_mask, out=actor_input)
+            th.mul(direction, self.actor_mask, out=actor_input)
             actor_input.mul_(policy.perturbation_radius).add_(self.observations).mul_(self.actor_mask)
         raw = self.actor_buffers.forward()
         actions = self._action_head_forward(raw)
@@ -367,8 +410,40 @@ class FusedGDAStep:
         self._action_head_backward(self.actor_buffers.output)
 
     @th.no_grad()
+    def worst_case_direction(self, steps: int) -> th.Tensor:
+        """:func:`~sb3_rmarl.rmarl.remedies.critic_worst_case_direction` on the prepared minibatch.
+
+        The same signed-gradient descent on the agents' own critics from a uniform random start (drawn
+        as the reference draws it, as are the Gumbel samples of each step), with each step's gradient
+        from the hand-written chain: the Q chain through the frozen critics and the actor down to the
+        actor's input. The signs equal the reference's except where a gradient entry is at rounding
+        level (``tests/test_fused_gda.py``).
+
+        :return: the direction ``u`` of ``o + d * u``, ``[batch, n_agents, obs]`` in ``[-1, 1]``.
+        """
+        policy = self.policy
+        batch_size = self.observations.shape[1]
+        mask = policy.actor.input_mask.transpose(0, 1)  # [1, n_agents, obs], as the reference
+        direction = (th.rand(batch_size, *self.observations.shape[::2], device=mask.device) * 2 - 1) * mask
+        step_size = 2.5 / steps
+        actor = self.actor_buffers
+        for _ in range(steps):
+            self._forward(fixed_direction=direction, training_options=False)
+            self._q_backward()
+            actor.backward(self.raw_grad_q, actor.deltas, weights=False, input_grad=True)
+            # d(sum_i mean Q^i)/d u is d * mask * the actor-input gradient: its sign is the input gradient's
+            gradient_sign = actor.input_grad.sign().transpose(0, 1)
+            direction = (direction - step_size * gradient_sign).clamp_(-1.0, 1.0).mul_(mask)
+        return direction
+
+    @th.no_grad()
     def step(
-        self, actor_grads: bool, adversary_grads: bool, regularize: bool
+        self,
+        actor_grads: bool,
+        adversary_grads: bool,
+        regularize: bool,
+        opponent: nn.Module | None = None,
+        fixed_direction: th.Tensor | None = None,
     ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """One forward and backward on the prepared minibatch.
 
@@ -376,10 +451,17 @@ class FusedGDAStep:
             ``regularize``) into the actor's ``.grad``.
         :param adversary_grads: write the gradient of ``sum_i mean Q^i`` into the adversary's ``.grad``.
         :param regularize: include the regulariser in the actor's loss.
+        :param opponent: perturb with this adversary module (a population snapshot) instead.
+        :param fixed_direction: perturb along this direction ``[batch, n_agents, obs]`` instead (the
+            per-sample worst case); with ``opponent``, only for an actor half-step.
         :return: mean Q^i, the regulariser (zeros without ``regularize``) and the actor loss, each ``[n_agents]``.
         """
+        if adversary_grads and (opponent is not None or fixed_direction is not None):
+            raise ValueError(
+                "adversary gradients need the adversary's own perturbation (no opponent, no fixed direction)"
+            )
         policy = self.policy
-        mean_q, regularizer = self._forward()
+        mean_q, regularizer = self._forward(opponent, fixed_direction)
         if not regularize:
             regularizer = th.zeros_like(regularizer)
         actor_loss = -mean_q + self.actor_regularization * regularizer
@@ -399,6 +481,7 @@ class FusedGDAStep:
             actor.backward(self.raw_grad_q, actor.deltas, weights=False, input_grad=True)
             adversary = self.adversary_buffers
             direction_grad = _mask_(actor.input_grad, self.actor_mask).mul_(policy.perturbation_radius)
+            _mask_(direction_grad, self.scale)  # the per-sample scale multiplies the direction
             out_grad = adversary.deltas[-1]
             th.ops.aten.tanh_backward.grad_input(direction_grad, self.direction, grad_input=out_grad)
             _mask_(out_grad, self.adversary_out_mask)

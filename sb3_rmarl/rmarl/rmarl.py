@@ -166,8 +166,8 @@ class RMARL(MADDPG):
             raise ValueError(f"gda_backend='fused' does not support this policy: {self._fused_unsupported()}")
 
     def _fused_unsupported(self) -> str | None:
-        if self.robustness_options.active:
-            return "an option against co-adaptation is on (they run the autograd GDA step)"
+        if self.robustness_options.smoothness_coef > 0:
+            return "smoothness_coef is set (the smoothness regulariser runs the autograd GDA step)"
         return fused_gda_unsupported(self.policy)
 
     def _policy_extra_kwargs(self) -> dict[str, Any]:
@@ -290,14 +290,26 @@ class RMARL(MADDPG):
             self._fused_gda = FusedGDAStep(self.policy, self.actor_regularization)
         return self._fused_gda
 
-    def _fused_gda_iteration(self, fused: FusedGDAStep) -> tuple[th.Tensor, th.Tensor]:
-        """One GDA step of ``gda_mode`` with :class:`FusedGDAStep` (prepared); mean Q^i and actor losses.
+    def _fused_gda_iteration(
+        self,
+        fused: FusedGDAStep,
+        opponent: th.nn.Module | None = None,
+        actor_direction: th.Tensor | None = None,
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """One GDA step of ``gda_mode`` with :class:`FusedGDAStep` (prepared); actor losses and mean Q^i.
 
         The optimiser steps are :meth:`_optimizer_step`'s (per-agent clipping, then Adam), the clipping
-        done on the step's one gradient buffer per module.
+        done on the step's one gradient buffer per module. With ``opponent`` or ``actor_direction`` the
+        step alternates, as :meth:`_alternating_gda_step` does.
         """
-        simultaneous = self.gda_mode == "simultaneous"
-        mean_q, _, actor_loss = fused.step(actor_grads=True, adversary_grads=simultaneous, regularize=True)
+        simultaneous = self.gda_mode == "simultaneous" and opponent is None and actor_direction is None
+        mean_q, _, actor_loss = fused.step(
+            actor_grads=True,
+            adversary_grads=simultaneous,
+            regularize=True,
+            opponent=opponent,
+            fixed_direction=actor_direction,
+        )
         self._check_finite("GDA actor loss", actor_loss)
         clip_flat_grad_norm_per_agent(fused.actor_flat_grad, self.max_grad_norm)
         self.actor.optimizer.step()
@@ -306,45 +318,47 @@ class RMARL(MADDPG):
             self._check_finite("GDA adversary loss", adversary_q)
         clip_flat_grad_norm_per_agent(fused.adversary_flat_grad, self.max_grad_norm)
         self.adversary.optimizer.step()
-        return mean_q, actor_loss
-
-    def _fused_policy_update(self, fused: FusedGDAStep, batch: MultiAgentReplayBufferSamples) -> dict[str, th.Tensor]:
-        """:meth:`_policy_update` with :class:`FusedGDAStep`: the same steps, gradients written out by hand."""
-        fused.prepare(batch.observations, self._gda_context(batch))
-        first_q = None
-        for _ in range(self.gda_steps):
-            mean_q, actor_loss = self._fused_gda_iteration(fused)
-            first_q = mean_q if first_q is None else first_q
-        # the gradients are views of the fused step's buffers: none of them outlives the update
-        self.actor.optimizer.zero_grad(set_to_none=True)
-        self.adversary.optimizer.zero_grad(set_to_none=True)
-        return {"actor_loss": actor_loss, "q_value": mean_q, "q_value_first_gda_step": first_q}
+        return actor_loss, mean_q
 
     def _policy_update(self, batch: MultiAgentReplayBufferSamples) -> dict[str, th.Tensor]:
         """Lines 11-15: ``gda_steps`` descent-ascent steps of actors and adversaries on one minibatch."""
-        fused = self._fused_gda_step()
-        if fused is not None:
-            return self._fused_policy_update(fused, batch)
-        gda_step = self._simultaneous_gda_step if self.gda_mode == "simultaneous" else self._alternating_gda_step
         options, population = self.robustness_options, self.policy.adversary_population
         opponent = population.draw() if population is not None else None
-        if opponent is not None:
-            gda_step = functools.partial(self._alternating_gda_step, opponent=opponent)
         if options.smoothness_coef > 0:  # the worst case of this minibatch, for the whole GDA loop
             self._smoothness_delta = smoothness_delta(
                 self.policy, batch.observations, self.perturbation_radius, options.smoothness_steps
             )
         context = self._gda_context(batch)
+        fused = self._fused_gda_step()
+        if fused is not None:
+            fused.prepare(batch.observations, context)
+        worst_case = None
         if options.worst_case_steps > 0:  # against the actors as they start this update
-            worst_case = critic_worst_case_direction(self.policy, batch.observations, context, options.worst_case_steps)
-            gda_step = functools.partial(self._alternating_gda_step, actor_direction=worst_case)
+            if fused is not None:
+                worst_case = fused.worst_case_direction(options.worst_case_steps)
+            else:
+                worst_case = critic_worst_case_direction(
+                    self.policy, batch.observations, context, options.worst_case_steps
+                )
+        if fused is not None:
+            gda_step = functools.partial(self._fused_gda_iteration, fused, opponent, worst_case)
+        elif opponent is not None or worst_case is not None:
+            gda_step = functools.partial(
+                self._alternating_gda_step, batch, context, opponent=opponent, actor_direction=worst_case
+            )
+        else:
+            step = self._simultaneous_gda_step if self.gda_mode == "simultaneous" else self._alternating_gda_step
+            gda_step = functools.partial(step, batch, context)
         first_q = None
         try:
             for _ in range(self.gda_steps):
-                actor_loss, mean_q = gda_step(batch, context)
+                actor_loss, mean_q = gda_step()
                 first_q = mean_q if first_q is None else first_q
         finally:
             self._smoothness_delta = None
+            if fused is not None:  # the gradients are views of the fused step's buffers: none outlives the update
+                self.actor.optimizer.zero_grad(set_to_none=True)
+                self.adversary.optimizer.zero_grad(set_to_none=True)
         if population is not None and (self._n_updates + 1) % options.adversary_snapshot_interval == 0:
             population.add(self.adversary)
         return {"actor_loss": actor_loss, "q_value": mean_q, "q_value_first_gda_step": first_q}
