@@ -297,9 +297,14 @@ def test_every_option_has_a_yaml_variant():
         "worst_case_half_clean": "worst_case_steps",
         "worst_case_quarter_clean": "worst_case_steps",
         "worst_case_mostly_clean": "worst_case_steps",
+        "worst_case_half_radius": "worst_case_steps",
     }
     for variant, option in variants.items():
         hyperparams = load_hyperparams("rmarl", "simple_spread_v3", variant=variant)
         assert hyperparams[option] not in (None, 0, 0.0, False), variant
         make_model(**{key: value for key, value in hyperparams.items() if key == option})
     assert np.isclose(load_hyperparams("rmarl", "simple_spread_v3")["perturbation_radius"], 1.0)
+    half = load_hyperparams("rmarl", "simple_spread_v3", variant="worst_case_half_radius")
+    assert (
+        np.isclose(half["perturbation_radius"], 0.5) and make_model(perturbation_radius=0.5).perturbation_radius == 0.5
+    )

@@ -90,3 +90,7 @@ variants:
   worst_case_mostly_clean:  # three quarters clean: less clean cost than worst_case_half_clean
     clean_observation_prob: 0.75
     worst_case_steps: 5
+  worst_case_half_radius:  # trained inside half the attack's ball (d = 0.5 for the adversary and the worst case)
+    perturbation_radius: 0.5
+    clean_observation_prob: 0.5
+    worst_case_steps: 5
