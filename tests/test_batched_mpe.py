@@ -12,6 +12,7 @@ import json
 import gymnasium as gym
 import numpy as np
 import pytest
+from env_state_helpers import capture_and_restore
 from gymnasium.wrappers import TimeLimit
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
@@ -278,14 +279,9 @@ def test_bad_arguments_and_actions_are_refused():
 # ----- run states -----------------------------------------------------------------------------------
 def test_captured_state_continues_identically_and_is_not_mixed_with_dummy_states():
     original = make_marl_env(ENV_ID, n_envs=2, seed=3, batched=True)
-    original.reset()
-    rng = np.random.default_rng(0)
-    for _ in range(37):  # mid-episode, after one auto-reset
-        original.step(random_actions(original, rng))
-    encoder = StateEncoder()
-    state = json.loads(json.dumps(capture_vec_env_state(original, encoder)))  # through JSON, as on disk
-    copy = make_marl_env(ENV_ID, n_envs=2, seed=99, batched=True)
-    restore_vec_env_state(copy, state, StateDecoder(encoder.arrays, "test"))
+    copy, state, encoder = capture_and_restore(
+        original, lambda: make_marl_env(ENV_ID, n_envs=2, seed=99, batched=True), random_actions
+    )
     assert_same_monitor(original, copy)
     play_both(original, copy, 40)  # across the next episode end and reset
     assert_same_monitor(original, copy)

@@ -1,6 +1,5 @@
 """Run states: a run stopped at step k and continued is bit-identical to the uninterrupted run (CPU, same seed)."""
 
-import json
 import operator
 import os
 import shutil
@@ -8,6 +7,7 @@ import shutil
 import numpy as np
 import pytest
 import torch as th
+from env_state_helpers import capture_and_restore
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.vec_env import SubprocVecEnv
@@ -15,9 +15,7 @@ from stable_baselines3.common.vec_env import SubprocVecEnv
 from sb3_rmarl import M3DDPG, MADDPG, MAPPO, RMARL
 from sb3_rmarl.common.callbacks import RunStateCheckpoint
 from sb3_rmarl.common.resume import has_run_state, load_run_state, remaining_timesteps, save_run_state
-from sb3_rmarl.common.state_codec import StateDecoder, StateEncoder
 from sb3_rmarl.wrappers import MPE_ENV_IDS, make_marl_env
-from sb3_rmarl.wrappers.env_state import capture_vec_env_state, restore_vec_env_state
 
 OFF_POLICY = {"learning_starts": 50, "batch_size": 32, "train_freq": 10, "buffer_size": 2000}
 NOISE = {"name": "truncated_normal", "std": 0.5}
@@ -185,14 +183,11 @@ def random_actions(venv, rng):
 @pytest.mark.parametrize("env_id", MPE_ENV_IDS)
 def test_every_scenario_continues_identically_from_its_captured_state(env_id, continuous_actions):
     original = make_marl_env(env_id, n_envs=2, seed=3, continuous_actions=continuous_actions)
-    original.reset()
-    rng = np.random.default_rng(0)
-    for _ in range(37):  # mid-episode, after one auto-reset
-        original.step(random_actions(original, rng))
-    encoder = StateEncoder()
-    state = json.loads(json.dumps(capture_vec_env_state(original, encoder)))  # through JSON, as on disk
-    copy = make_marl_env(env_id, n_envs=2, seed=99, continuous_actions=continuous_actions)
-    restore_vec_env_state(copy, state, StateDecoder(encoder.arrays, "test"))
+    copy, _, _ = capture_and_restore(
+        original,
+        lambda: make_marl_env(env_id, n_envs=2, seed=99, continuous_actions=continuous_actions),
+        random_actions,
+    )
     rng_a, rng_b = np.random.default_rng(5), np.random.default_rng(5)
     for _ in range(40):  # across the next episode end and reset
         step_a, step_b = original.step(random_actions(original, rng_a)), copy.step(random_actions(copy, rng_b))
