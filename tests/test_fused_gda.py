@@ -117,32 +117,6 @@ def test_alternating_half_steps_equal_autograd():
         th.testing.assert_close(grad, expected_adversary[name], **TOLERANCE, msg=name)
 
 
-@pytest.mark.parametrize("gda_mode", ["simultaneous", "alternating"])
-def test_whole_updates_equal_autograd(gda_mode):
-    """Two models, same seed and buffer: three full updates (critic, 5 GDA steps, targets) agree."""
-    models = {}
-    for backend in ("autograd", "fused"):
-        model = RMARL(
-            "MlpPolicy",
-            make_marl_env("simple_spread_v3", seed=0),
-            seed=0,
-            gda_mode=gda_mode,
-            gda_backend=backend,
-            learning_starts=10**9,
-            batch_size=128,
-            gda_steps=5,
-        )
-        model.learn(400)  # collection only (learning_starts not reached): identical buffers
-        th.manual_seed(7)
-        np.random.seed(7)
-        model.train(3, 128)
-        models[backend] = model
-    reference, fused = models["autograd"].policy.state_dict(), models["fused"].policy.state_dict()
-    assert reference.keys() == fused.keys()
-    for name in reference:
-        th.testing.assert_close(fused[name], reference[name], rtol=1e-4, atol=1e-6, msg=name)
-
-
 # the options against co-adaptation that the fused step runs (population snapshots every update)
 REMEDIES = {
     "clean half of the samples": {"clean_observation_prob": 0.5},
@@ -232,10 +206,14 @@ def test_the_fused_worst_case_is_the_reference_worst_case():
     assert float((got == expected).float().mean()) > 0.999
 
 
-@pytest.mark.parametrize("remedy", list(REMEDIES))
-def test_whole_updates_with_a_remedy_equal_autograd(remedy):
-    """The fused step under each option it runs: the same updates as the autograd reference, and
-    the population's snapshots and draws in step."""
+# whole updates: the paper's algorithm in both GDA modes, then each option against co-adaptation the fused step runs
+UPDATE_SETTINGS = {"simultaneous": {}, "alternating": {"gda_mode": "alternating"}, **REMEDIES}
+
+
+@pytest.mark.parametrize("settings", list(UPDATE_SETTINGS))
+def test_whole_updates_equal_autograd(settings):
+    """Two models, same seed and buffer: four full updates (critic, 4 GDA steps, targets) agree; under
+    the population, its snapshots and draws stay in step too."""
     models = {}
     for backend in ("autograd", "fused"):
         model = RMARL(
@@ -246,10 +224,10 @@ def test_whole_updates_with_a_remedy_equal_autograd(remedy):
             learning_starts=10**9,
             batch_size=128,
             gda_steps=4,
-            **REMEDIES[remedy],
+            **UPDATE_SETTINGS[settings],
         )
         assert (model._fused_gda_step() is not None) == (backend == "fused")
-        model.learn(400)
+        model.learn(400)  # collection only (learning_starts not reached): identical buffers
         th.manual_seed(11)
         np.random.seed(11)
         model.train(4, 128)
