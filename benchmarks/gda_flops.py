@@ -1,7 +1,7 @@
 """B5, the floor: GFLOP/s of one RMARL GDA step against a large matrix product measured in the same process.
 
     .venv/bin/python benchmarks/gda_flops.py [--batch-size 1024] [--agents 3] [--repeats 30] [--block 20]
-        [--threads 1] [--device cpu] [--compile]
+        [--threads 1] [--device cpu] [--compile] [--name gda_flops]
 
 One GDA step (simultaneous mode, the default) on a fixed minibatch of simple_spread (``N`` agents via
 ``env_kwargs={"N": N}``): forward, backward, per-agent clipping and both Adam steps, timed for the fused
@@ -19,7 +19,7 @@ the adversary's weight gradients. The autograd reference does more (a second act
 regulariser branch and its backward) but is scored on the same count: GFLOP/s = useful work / time.
 ``--compile`` adds the autograd reference with its forward under ``torch.compile`` (inductor; the
 compile time is reported apart, the step then runs the compiled forward and its compiled backward).
-Writes ``benchmarks/results/gda_flops.json`` and ``.md``.
+Writes ``benchmarks/results/<--name>.json`` and ``.md`` (``gda_flops`` by default).
 """
 
 from __future__ import annotations
@@ -160,6 +160,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=30, help="timed samples per backend")
     parser.add_argument("--block", type=int, default=20, help="consecutive steps per sample (the GDA loop's 20)")
     parser.add_argument("--compile", action="store_true", help="add the autograd step under torch.compile")
+    parser.add_argument("--name", default="gda_flops", help="results file name under benchmarks/results/")
     common.add_common_options(parser)
     args = parser.parse_args()
     meta = common.setup(args)
@@ -218,7 +219,7 @@ def main() -> None:
         "gemm_peak_gflops": peak,
         "compile_seconds": compile_seconds,
     }
-    common.write("gda_flops", meta, {**data, "rows": rows}, table)
+    common.write(args.name, meta, {**data, "rows": rows}, table)
 
 
 if __name__ == "__main__":
