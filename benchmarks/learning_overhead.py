@@ -1,7 +1,8 @@
 """B1, learning overhead, and frames/s with vectorised envs, at the paper's update ratio, in one run.
 
     .venv/bin/python benchmarks/learning_overhead.py [--steps 30000] [--learning-starts 5000] [--n-envs 1 2 4]
-        [--vec-envs subproc dummy batched] [--benchmarl] [--name learning_overhead] [--threads 1] [--device cpu]
+        [--vec-envs subproc grouped dummy batched] [--workers 2] [--benchmarl] [--name learning_overhead]
+        [--threads 1] [--device cpu]
 
 simple_spread (3 agents, continuous actions, 25-step episodes). A frame is one team step of one env.
 Every learner does one update of batch 1024 every 100 frames once ``--learning-starts`` frames are
@@ -12,8 +13,11 @@ collected (SB3's ``train_freq`` counts vec-env steps: ``train_freq = 100 / n_env
   the same number of frames with random actions;
 - vectorised envs: MADDPG and random actions with ``n_envs`` envs, as ``SubprocVecEnv`` (one
   process per env), as ``DummyVecEnv`` (stepped in turn in this process; the policy runs once per
-  vec-env step for all envs) and, with ``--vec-envs ... batched``, as ``BatchedMPEVecEnv`` (all envs
-  stepped together as NumPy array operations, ``make_marl_env(batched=True)``), frames per second;
+  vec-env step for all envs), with ``--vec-envs ... grouped``, as ``GroupedSubprocVecEnv`` (the envs
+  split into ``--workers`` processes, each stepping its group as a ``DummyVecEnv``: one pipe round trip
+  per worker and vec-env step) and, with ``--vec-envs ... batched``, as ``BatchedMPEVecEnv`` (all envs
+  stepped together as NumPy array operations, ``make_marl_env(batched=True)``), frames per second
+  (``subproc`` and ``grouped`` only for ``n_envs > 1``; ``grouped`` with ``min(--workers, n_envs)`` workers);
 - ``--benchmarl``: BenchMARL's MADDPG on VMAS simple_spread with 10 envs, same budget, run now from its
   own venv (``make benchmarl-venv``; ``benchmarks/peers_benchmarl.py``, whose own results file is left
   as it was), for the issue's target (MADDPG frames/s >= 1.5 x BenchMARL's).
@@ -35,25 +39,35 @@ import numpy as np
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from sb3_rmarl import MADDPG, RMARL
-from sb3_rmarl.wrappers import make_marl_env
+from sb3_rmarl.wrappers import GroupedSubprocVecEnv, make_marl_env
 
 ROOT = Path(__file__).resolve().parent.parent
 BENCHMARL_PYTHON = ROOT / ".venv-benchmarl" / "bin" / "python"
 UPDATE_EVERY = 100  # frames per update (the paper's ratio)
 
 
-VEC_ENVS = {"dummy": DummyVecEnv, "subproc": SubprocVecEnv, "batched": None}  # None: make_marl_env(batched=True)
+VEC_ENVS = {  # None: make_marl_env(batched=True)
+    "dummy": DummyVecEnv,
+    "subproc": SubprocVecEnv,
+    "grouped": GroupedSubprocVecEnv,
+    "batched": None,
+}
+SUBPROCESS_VEC_ENVS = ("subproc", "grouped")  # timed only with several envs
+WORKERS = 2  # GroupedSubprocVecEnv worker processes by default (--workers): one per core of these machines
 
 
-def _env(n_envs: int, vec_env: str):
+def _env(n_envs: int, vec_env: str, workers: int = WORKERS):
     if vec_env == "batched":
         return make_marl_env("simple_spread_v3", n_envs=n_envs, seed=0, batched=True)
-    return make_marl_env("simple_spread_v3", n_envs=n_envs, seed=0, vec_env_cls=VEC_ENVS[vec_env])
+    kwargs = {"n_workers": min(workers, n_envs)} if vec_env == "grouped" else None
+    return make_marl_env(
+        "simple_spread_v3", n_envs=n_envs, seed=0, vec_env_cls=VEC_ENVS[vec_env], vec_env_kwargs=kwargs
+    )
 
 
-def time_random(steps: int, n_envs: int, vec_env: str) -> float:
+def time_random(steps: int, n_envs: int, vec_env: str, workers: int = WORKERS) -> float:
     """Seconds to step ``steps`` frames with random joint actions (``steps / n_envs`` vec-env steps)."""
-    env = _env(n_envs, vec_env)
+    env = _env(n_envs, vec_env, workers)
     env.action_space.seed(0)
     env.reset()
     actions = [np.stack([env.action_space.sample() for _ in range(n_envs)]) for _ in range(steps // n_envs)]
@@ -66,12 +80,12 @@ def time_random(steps: int, n_envs: int, vec_env: str) -> float:
 
 
 def time_learn(
-    algo, steps: int, learning_starts: int, n_envs: int, vec_env: str, device: str
+    algo, steps: int, learning_starts: int, n_envs: int, vec_env: str, device: str, workers: int = WORKERS
 ) -> tuple[float, int, int]:
     """Seconds of ``learn(steps)``, frames collected and updates done."""
     if UPDATE_EVERY % n_envs:
         raise ValueError(f"n_envs must divide {UPDATE_EVERY} to keep one update per {UPDATE_EVERY} frames")
-    env = _env(n_envs, vec_env)
+    env = _env(n_envs, vec_env, workers)
     model = algo(
         "MlpPolicy",
         env,
@@ -123,12 +137,17 @@ def main() -> None:
         nargs="+",
         choices=sorted(VEC_ENVS),
         default=["subproc", "dummy"],
-        help="VecEnv kinds to time (subproc only for n_envs > 1; RMARL's B1 row with dummy, n_envs 1)",
+        help="VecEnv kinds to time (subproc and grouped only for n_envs > 1; RMARL's B1 row with dummy, n_envs 1)",
+    )
+    parser.add_argument(
+        "--workers", type=int, default=WORKERS, help="GroupedSubprocVecEnv worker processes (at most n_envs)"
     )
     parser.add_argument("--benchmarl", action="store_true", help="also run BenchMARL (its own venv)")
     parser.add_argument("--name", default="learning_overhead", help="results file name (e.g. for a smoke run)")
     common.add_common_options(parser)
     args = parser.parse_args()
+    if args.workers < 1:
+        parser.error(f"--workers must be at least 1, got {args.workers}")
     meta = common.setup(args)
     steps, warm_up = args.steps, args.learning_starts
     rows = []
@@ -148,10 +167,11 @@ def main() -> None:
 
     random_seconds = {}
     for n_envs in args.n_envs:
-        for vec_env in [kind for kind in args.vec_envs if n_envs > 1 or kind != "subproc"]:
-            seconds = random_seconds[n_envs, vec_env] = time_random(steps, n_envs, vec_env)
+        for vec_env in [kind for kind in args.vec_envs if n_envs > 1 or kind not in SUBPROCESS_VEC_ENVS]:
+            seconds = random_seconds[n_envs, vec_env] = time_random(steps, n_envs, vec_env, args.workers)
             add("random actions", n_envs, vec_env, seconds, steps // n_envs * n_envs, 0)
-            add("MADDPG", n_envs, vec_env, *time_learn(MADDPG, steps, warm_up, n_envs, vec_env, args.device))
+            maddpg = time_learn(MADDPG, steps, warm_up, n_envs, vec_env, args.device, args.workers)
+            add("MADDPG", n_envs, vec_env, *maddpg)
             if n_envs == 1 and vec_env == "dummy":
                 rmarl = time_learn(RMARL, steps, warm_up, n_envs, vec_env, args.device)
                 add("RMARL (20 GDA steps)", n_envs, vec_env, *rmarl)
@@ -163,7 +183,9 @@ def main() -> None:
     meta = common.finish(meta)
     table = [
         f"simple_spread, 3 agents, {steps} frames per contestant, one update of batch 1024 every {UPDATE_EVERY} "
-        f"frames after {warm_up}; vec env: subproc = SubprocVecEnv (one process per env), dummy = DummyVecEnv, "
+        f"frames after {warm_up}; vec env: subproc = SubprocVecEnv (one process per env), "
+        f"grouped = GroupedSubprocVecEnv (the envs split into min({args.workers}, n_envs) processes, one pipe round "
+        "trip per process and step), dummy = DummyVecEnv, "
         "batched = BatchedMPEVecEnv (all envs stepped as NumPy arrays, bit-identical episodes)",
         "",
         "| contestant | n_envs | vec env | frames/s | wall s | updates | time / random-action time (same envs) |",
@@ -174,7 +196,13 @@ def main() -> None:
         f"{r['updates']} | {r['x_random_time']:.2f} |"
         for r in rows
     ]
-    data: dict = {"steps": steps, "learning_starts": warm_up, "rows": rows, "benchmarl": benchmarl}
+    data: dict = {
+        "steps": steps,
+        "learning_starts": warm_up,
+        "grouped_workers": args.workers,
+        "rows": rows,
+        "benchmarl": benchmarl,
+    }
     if benchmarl is not None:
         data["best_maddpg_over_benchmarl"] = best_maddpg / benchmarl["frames_per_s"]
         table += [

@@ -1,4 +1,5 @@
-"""Multi-agent envs packed for SB3: a whole PettingZoo team as one Gymnasium env, VecEnv builders, a batched mpe2."""
+"""Multi-agent envs packed for SB3: a whole PettingZoo team as one Gymnasium env, VecEnv builders, a batched mpe2
+and a subprocess VecEnv with several envs per process."""
 
 from .batched_mpe import BATCHED_SCENARIOS, BatchedMPEVecEnv
 from .factory import (
@@ -9,6 +10,7 @@ from .factory import (
     make_marl_env,
     valid_env_kwargs,
 )
+from .grouped_subproc import GroupedSubprocVecEnv
 from .joint_env import MultiAgentJointEnv
 from .perturbation import PerturbedObservation
 
@@ -16,6 +18,7 @@ __all__ = [
     "BATCHED_SCENARIOS",
     "COMPETITIVE_SCENARIOS",
     "BatchedMPEVecEnv",
+    "GroupedSubprocVecEnv",
     "MPE_ENV_IDS",
     "MultiAgentJointEnv",
     "PerturbedObservation",

@@ -16,9 +16,10 @@ A :class:`~sb3_rmarl.wrappers.BatchedMPEVecEnv` holds its worlds in arrays: its 
 ``set_state`` capture them (positions, velocities, step counters, each env's generator, Monitor
 statistics), and a state of one kind of VecEnv is never restored into the other.
 
-Anything of another kind (a ``SubprocVecEnv``, ``VecNormalize``, an unknown wrapper or a value of an
-unexpected type in the world) raises a ``ValueError``: a run state never resumes inexactly. Callables
-(e.g. a scripted agent's ``action_callback``) are behaviour, not state, and are left as built.
+Anything of another kind (a ``SubprocVecEnv`` or :class:`~sb3_rmarl.wrappers.GroupedSubprocVecEnv`,
+whose envs live in other processes, ``VecNormalize``, an unknown wrapper or a value of an unexpected
+type in the world) raises a ``ValueError``: a run state never resumes inexactly. Callables (e.g. a
+scripted agent's ``action_callback``) are behaviour, not state, and are left as built.
 ``DummyVecEnv``'s step buffers are not stored either: every step overwrites them before they are read.
 """
 

@@ -11,7 +11,7 @@ from typing import Any
 
 import gymnasium as gym
 from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from sb3_rmarl.common.layout import AgentLayout
 
@@ -107,9 +107,10 @@ def make_marl_env(
     seed: int | None = None,
     continuous_actions: bool = True,
     env_kwargs: dict[str, Any] | None = None,
-    vec_env_cls: type[DummyVecEnv] | type[SubprocVecEnv] | None = None,
+    vec_env_cls: type[VecEnv] | None = None,
     monitor: bool = True,
     batched: bool = False,
+    vec_env_kwargs: dict[str, Any] | None = None,
 ) -> VecEnv:
     """Build a VecEnv of joint-team mpe2 envs, seeded like SB3's ``make_vec_env``.
 
@@ -123,9 +124,14 @@ def make_marl_env(
     :param seed: base seed; ``None`` for random seeds.
     :param continuous_actions: Box actions in [0, 1] if True, else one discrete choice per agent.
     :param env_kwargs: keyword arguments for the scenario (e.g. ``N``, ``max_cycles``, ``render_mode``).
-    :param vec_env_cls: VecEnv class (``DummyVecEnv`` by default, or ``SubprocVecEnv``).
+    :param vec_env_cls: VecEnv class, called as ``vec_env_cls(env_fns, **vec_env_kwargs)``: ``DummyVecEnv``
+        by default, ``SubprocVecEnv`` (one process per env) or
+        :class:`~sb3_rmarl.wrappers.GroupedSubprocVecEnv` (several envs per process).
     :param monitor: wrap each env in SB3's ``Monitor`` (episode return/length in ``info["episode"]``).
     :param batched: build a :class:`~sb3_rmarl.wrappers.BatchedMPEVecEnv` instead of ``vec_env_cls``.
+    :param vec_env_kwargs: keyword arguments for the ``vec_env_cls`` constructor, as in SB3's ``make_vec_env``
+        (e.g. ``{"n_workers": 2}`` for ``GroupedSubprocVecEnv``, ``{"start_method": "fork"}`` for either
+        subprocess VecEnv).
     :return: the VecEnv.
     """
     if n_envs < 1:
@@ -134,6 +140,10 @@ def make_marl_env(
     _scenario_kwargs(name, continuous_actions, env_kwargs)  # validate here, not inside a subprocess
     if batched and vec_env_cls is not None:
         raise ValueError(f"batched=True builds its own VecEnv; do not pass vec_env_cls={vec_env_cls!r} with it")
+    if vec_env_kwargs is not None and not isinstance(vec_env_kwargs, dict):
+        raise ValueError(f"vec_env_kwargs must be a dict of VecEnv constructor arguments, got {vec_env_kwargs!r}")
+    if batched and vec_env_kwargs:
+        raise ValueError(f"batched=True builds its own VecEnv; do not pass vec_env_kwargs={vec_env_kwargs!r} with it")
 
     # SB3's make_vec_env always adds a Monitor, so the (small) loop is ours to make `monitor` optional
     def make_env(rank: int) -> Callable[[], gym.Env]:
@@ -152,7 +162,7 @@ def make_marl_env(
         if seed is not None:
             vec_env.action_space.seed(seed)  # as make_env seeds env 0's, which is the DummyVecEnv's
     else:
-        vec_env = (vec_env_cls or DummyVecEnv)([make_env(rank) for rank in range(n_envs)])
+        vec_env = (vec_env_cls or DummyVecEnv)([make_env(rank) for rank in range(n_envs)], **(vec_env_kwargs or {}))
     # the env seeds are applied at the next reset (VecEnv.seed semantics)
     vec_env.seed(seed)
     # how to build this env again (run states rebuild it, then restore its dynamic state)
