@@ -34,7 +34,10 @@ def main(argv: list[str] | None = None) -> int:
         subparser = subparsers.add_parser(name, help=help_text)
         add_arguments(subparser)
         subparser.add_argument(
-            "--threads", type=int, default=1, help="torch threads (1: fastest for these small networks on CPU)"
+            "--threads",
+            type=int,
+            default=1,
+            help="torch threads (1 per job when jobs run in parallel; 2 can be faster for one run on an idle machine)",
         )
     args = parser.parse_args(argv)
     # Per-agent networks of 64 units are far too small for intra-op threads to pay; on a busy machine
