@@ -12,10 +12,10 @@ import json
 import gymnasium as gym
 import numpy as np
 import pytest
-from env_state_helpers import capture_and_restore
 from gymnasium.wrappers import TimeLimit
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
+from vec_env_helpers import assert_identical, assert_same_training, capture_and_restore
 
 from sb3_rmarl import MADDPG
 from sb3_rmarl.common.evaluation import evaluate_team
@@ -44,23 +44,6 @@ def random_actions(venv, rng):
         return rng.integers(0, space.nvec, size=(venv.num_envs, *space.shape))
     # a little outside [0, 1]: both envs must clip quietly, and identically
     return rng.uniform(-0.2, 1.2, size=(venv.num_envs, *space.shape)).astype(np.float32)
-
-
-def assert_identical(a, b, where):
-    if isinstance(a, np.ndarray):
-        assert isinstance(b, np.ndarray) and a.dtype == b.dtype and a.shape == b.shape, where
-        assert np.array_equal(a, b), f"{where}: largest difference {np.max(np.abs(a.astype(float) - b)):.3g}"
-    elif isinstance(a, dict):
-        assert a.keys() == b.keys(), f"{where}: keys {sorted(a)} != {sorted(b)}"
-        for key in a:
-            if not (where.endswith("['episode']") and key == "t"):  # Monitor's wall-clock time
-                assert_identical(a[key], b[key], f"{where}[{key!r}]")
-    elif isinstance(a, list):
-        assert isinstance(b, list) and len(a) == len(b), where
-        for index, (x, y) in enumerate(zip(a, b)):
-            assert_identical(x, y, f"{where}[{index}]")
-    else:
-        assert type(a) is type(b) and a == b, f"{where}: {a!r} != {b!r}"
 
 
 def assert_same_worlds(reference, batched, where):
@@ -205,20 +188,6 @@ def test_reset_seed_also_seeds_the_action_space_and_evaluation_matches():
 
 
 # ----- (b) training: MADDPG fills the same replay buffer ----------------------------------------------
-def assert_same_training(expected, actual):
-    buffer_a, buffer_b = expected.replay_buffer, actual.replay_buffer
-    assert (buffer_a.pos, buffer_a.full) == (buffer_b.pos, buffer_b.full)
-    for name in buffer_a._ARRAYS:
-        assert_identical(getattr(buffer_a, name), getattr(buffer_b, name), f"replay buffer {name}")
-    weights_a, weights_b = expected.policy.state_dict(), actual.policy.state_dict()
-    assert weights_a.keys() == weights_b.keys()
-    assert all(np.array_equal(weights_a[k].numpy(), weights_b[k].numpy()) for k in weights_a), "policy weights"
-    assert [(e["r"], e["l"]) for e in expected.ep_info_buffer] == [(e["r"], e["l"]) for e in actual.ep_info_buffer]
-    assert_identical(list(expected.ep_agent_info_buffer), list(actual.ep_agent_info_buffer), "agent returns")
-    assert (expected.num_timesteps, expected._n_updates) == (actual.num_timesteps, actual._n_updates)
-    assert_identical(expected._last_obs, actual._last_obs, "_last_obs")
-
-
 def test_maddpg_learns_on_it_and_fills_the_same_replay_buffer():
     models = [MADDPG("MlpPolicy", env, seed=0, device="cpu", **MADDPG_KWARGS).learn(400) for env in both(4, 0)]
     assert isinstance(models[1].env, BatchedMPEVecEnv)

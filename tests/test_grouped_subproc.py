@@ -18,6 +18,7 @@ from gymnasium import spaces
 from gymnasium.wrappers import TimeLimit
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
+from vec_env_helpers import assert_identical, assert_same_training
 
 from sb3_rmarl import MADDPG
 from sb3_rmarl.common.state_codec import StateEncoder
@@ -57,23 +58,6 @@ def random_actions(venv, rng):
     if hasattr(space, "nvec"):
         return rng.integers(0, space.nvec, size=(venv.num_envs, *space.shape))
     return rng.uniform(0, 1, size=(venv.num_envs, *space.shape)).astype(np.float32)
-
-
-def assert_identical(a, b, where):
-    if isinstance(a, np.ndarray):
-        assert isinstance(b, np.ndarray) and a.dtype == b.dtype and a.shape == b.shape, where
-        assert np.array_equal(a, b), where
-    elif isinstance(a, dict):
-        assert isinstance(b, dict) and a.keys() == b.keys(), f"{where}: keys {sorted(a)} != {sorted(b)}"
-        for key in a:
-            if not (where.endswith("['episode']") and key == "t"):  # Monitor's wall-clock time
-                assert_identical(a[key], b[key], f"{where}[{key!r}]")
-    elif isinstance(a, list | tuple):
-        assert type(a) is type(b) and len(a) == len(b), where
-        for index, (x, y) in enumerate(zip(a, b)):
-            assert_identical(x, y, f"{where}[{index}]")
-    else:
-        assert type(a) is type(b) and a == b, f"{where}: {a!r} != {b!r}"
 
 
 def play_both(reference, grouped, n_steps, rng_seed=0):
@@ -218,20 +202,6 @@ def test_rgb_images_and_render_match_dummy_vec_env(closing):
 
 
 # ----- training --------------------------------------------------------------------------------------
-def assert_same_training(expected, actual):
-    buffer_a, buffer_b = expected.replay_buffer, actual.replay_buffer
-    assert (buffer_a.pos, buffer_a.full) == (buffer_b.pos, buffer_b.full)
-    for name in buffer_a._ARRAYS:
-        assert_identical(getattr(buffer_a, name), getattr(buffer_b, name), f"replay buffer {name}")
-    weights_a, weights_b = expected.policy.state_dict(), actual.policy.state_dict()
-    assert weights_a.keys() == weights_b.keys()
-    assert all(np.array_equal(weights_a[k].numpy(), weights_b[k].numpy()) for k in weights_a), "policy weights"
-    assert [(e["r"], e["l"]) for e in expected.ep_info_buffer] == [(e["r"], e["l"]) for e in actual.ep_info_buffer]
-    assert_identical(list(expected.ep_agent_info_buffer), list(actual.ep_agent_info_buffer), "agent returns")
-    assert (expected.num_timesteps, expected._n_updates) == (actual.num_timesteps, actual._n_updates)
-    assert_identical(expected._last_obs, actual._last_obs, "_last_obs")
-
-
 def test_maddpg_fills_the_same_replay_buffer_and_learns_the_same_weights(closing):
     envs = both("simple_spread_v3", 4, 2)
     closing(envs[1])

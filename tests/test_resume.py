@@ -7,10 +7,10 @@ import shutil
 import numpy as np
 import pytest
 import torch as th
-from env_state_helpers import capture_and_restore
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.vec_env import SubprocVecEnv
+from vec_env_helpers import capture_and_restore
 
 from sb3_rmarl import M3DDPG, MADDPG, MAPPO, RMARL
 from sb3_rmarl.common.callbacks import RunStateCheckpoint
