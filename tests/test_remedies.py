@@ -215,6 +215,30 @@ def test_worst_case_training_shows_the_actors_the_worst_case_and_trains_the_adve
     assert not all(th.equal(a, b) for a, b in zip(adversary, model.adversary.parameters()))
 
 
+@pytest.mark.parametrize("clean", [False, True])
+def test_clean_rollouts_and_targets_take_the_adversary_out_of_the_critics_data_only(clean):
+    model = make_model(clean_rollouts_and_targets=clean, worst_case_steps=2)
+    model.learn(150)
+    model.policy.set_training_mode(False)  # as during collection and the target computation
+    next_obs = observations(model)
+    th.manual_seed(1)
+    target_actions = model._target_actions(next_obs)
+    th.manual_seed(1)
+    on_true_next_obs = model.policy.to_actions(model.policy.actor_output(next_obs, target=True))
+    assert th.equal(target_actions, on_true_next_obs) == clean
+    th.manual_seed(2)
+    _, rollout_actions = model._sample_action(learning_starts=0)
+    th.manual_seed(2)
+    last_obs = th.as_tensor(model._last_obs, dtype=th.float32)
+    with th.no_grad():
+        on_true_obs = model.policy.to_actions(model.policy.actor_output(last_obs)).numpy()
+    assert np.array_equal(rollout_actions, on_true_obs) == clean
+    # the GDA steps still perturb: the adversary goes on training against the actors
+    adversary = [p.detach().clone() for p in model.adversary.parameters()]
+    model.train(gradient_steps=1, batch_size=32)
+    assert not all(th.equal(a, b) for a, b in zip(adversary, model.adversary.parameters()))
+
+
 ALL_OPTIONS = {
     "clean_observation_prob": 0.3,
     "random_radius": True,
@@ -231,7 +255,12 @@ WORST_CASE_OPTIONS = {**ALL_OPTIONS, "adversary_population": 0, "worst_case_step
 FUSED_OPTIONS = {
     key: value for key, value in ALL_OPTIONS.items() if key not in ("smoothness_coef", "adversary_noise_std")
 }
-FUSED_WORST_CASE_OPTIONS = {"clean_observation_prob": 0.3, "adversary_population": 0, "worst_case_steps": 2}
+FUSED_WORST_CASE_OPTIONS = {
+    "clean_observation_prob": 0.3,
+    "adversary_population": 0,
+    "worst_case_steps": 2,
+    "clean_rollouts_and_targets": True,
+}
 
 
 @pytest.mark.parametrize(
@@ -271,6 +300,7 @@ def test_every_option_survives_save_and_load(tmp_path):
     [
         ({"clean_observation_prob": 1.5}, "clean_observation_prob must be a probability in"),
         ({"random_radius": "yes"}, "random_radius must be True or False"),
+        ({"clean_rollouts_and_targets": 1}, "clean_rollouts_and_targets must be True or False"),
         ({"adversary_population": -1}, "adversary_population must be an integer >= 0"),
         ({"adversary_snapshot_interval": 0}, "adversary_snapshot_interval must be an integer >= 1"),
         ({"smoothness_coef": -0.1}, "smoothness_coef must be a number >= 0"),
@@ -298,6 +328,7 @@ def test_every_option_has_a_yaml_variant():
         "worst_case_quarter_clean": "worst_case_steps",
         "worst_case_mostly_clean": "worst_case_steps",
         "worst_case_half_radius": "worst_case_steps",
+        "worst_case_clean_critic": "clean_rollouts_and_targets",
     }
     for variant, option in variants.items():
         hyperparams = load_hyperparams("rmarl", "simple_spread_v3", variant=variant)

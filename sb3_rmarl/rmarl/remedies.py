@@ -21,6 +21,11 @@ is a constructor argument of :class:`~sb3_rmarl.rmarl.RMARL` and a YAML variant 
   against the adversary network: a fresh worst case per sample and update leaves no fixed pattern to
   decode. The adversary network still trains against the actors (it stays the critics' target-side
   adversary, line 9, and is the run's chi*).
+- ``clean_rollouts_and_targets``: the rollouts (line 6) and the critics' target actions (line 9) use
+  the true observations, so the critics learn the values of the unperturbed joint policy (MADDPG's
+  critics and data) and perturbations enter the actors' GDA steps only. It separates the cost of
+  training the actors for the worst case from the cost of adversarial data in the critics: with
+  ``worst_case_steps`` it is adversarial training of the actors against clean critics.
 
 With ``adversary_noise_std`` (noise under the adversary's output, the authors' option) these make the
 "stochastic adversary". They act inside the updates (the policy's training mode), as that noise does;
@@ -49,6 +54,7 @@ class RobustnessOptions:
     smoothness_coef: float = 0.0
     smoothness_steps: int = 3
     worst_case_steps: int = 0
+    clean_rollouts_and_targets: bool = False
 
     def __post_init__(self) -> None:
         probability = self.clean_observation_prob
@@ -56,6 +62,10 @@ class RobustnessOptions:
             raise ValueError(f"clean_observation_prob must be a probability in [0, 1], got {probability!r}")
         if not isinstance(self.random_radius, bool):
             raise ValueError(f"random_radius must be True or False, got {self.random_radius!r}")
+        if not isinstance(self.clean_rollouts_and_targets, bool):
+            raise ValueError(
+                f"clean_rollouts_and_targets must be True or False, got {self.clean_rollouts_and_targets!r}"
+            )
         for name in ("adversary_population", "adversary_snapshot_interval", "smoothness_steps", "worst_case_steps"):
             value = getattr(self, name)
             minimum = 0 if name in ("adversary_population", "worst_case_steps") else 1
@@ -78,6 +88,7 @@ class RobustnessOptions:
             or self.adversary_population > 0
             or self.smoothness_coef > 0
             or self.worst_case_steps > 0
+            or self.clean_rollouts_and_targets
         )
 
     def to_dict(self) -> dict[str, Any]:

@@ -88,6 +88,9 @@ class RMARL(MADDPG):
     :param worst_case_steps: when > 0, the actors train against the per-sample worst case in the
         ball (this many PGD steps on their critics, once per update) instead of the adversary
         network, which goes on training against them (Madry-style adversarial training).
+    :param clean_rollouts_and_targets: the rollouts (line 6) and the critics' target actions (line 9)
+        use the true observations: the critics learn the unperturbed policy's values, and only the
+        actors' GDA steps see perturbations.
     :param kwargs: every :class:`~sb3_rmarl.maddpg.MADDPG` argument.
     """
 
@@ -112,6 +115,7 @@ class RMARL(MADDPG):
         smoothness_coef: float = 0.0,
         smoothness_steps: int = 3,
         worst_case_steps: int = 0,
+        clean_rollouts_and_targets: bool = False,
         **kwargs: Any,
     ):
         self.robustness_options = RobustnessOptions(
@@ -122,6 +126,7 @@ class RMARL(MADDPG):
             smoothness_coef,
             smoothness_steps,
             worst_case_steps,
+            clean_rollouts_and_targets,
         )
         if isinstance(perturbation_radius, bool) or not isinstance(perturbation_radius, (int, float)):
             raise ValueError(f"perturbation_radius must be a number >= 0, got {perturbation_radius!r}")
@@ -193,7 +198,10 @@ class RMARL(MADDPG):
 
     # ----- Algorithm 1 ---------------------------------------------------------------------------
     def _actor_input(self, obs: th.Tensor, target: bool = False) -> th.Tensor:
-        """rho(o) with the current adversary (rollouts, line 6) or the target adversary (line 9)."""
+        """rho(o) with the current adversary (rollouts, line 6) or the target adversary (line 9);
+        ``o`` itself with ``clean_rollouts_and_targets``."""
+        if self.robustness_options.clean_rollouts_and_targets:
+            return obs
         return self.policy.perturb(obs, target=target)
 
     def _gda_forward(

@@ -94,3 +94,7 @@ variants:
     perturbation_radius: 0.5
     clean_observation_prob: 0.5
     worst_case_steps: 5
+  worst_case_clean_critic:  # worst_case_half_clean with clean rollouts and critic targets (MADDPG's critic data)
+    clean_observation_prob: 0.5
+    worst_case_steps: 5
+    clean_rollouts_and_targets: true
