@@ -306,3 +306,29 @@ def test_flat_gradient_clipping_equals_per_parameter_clipping():
         assert (norms > 0.5).all()
         for param, twin in zip(module.parameters(), twins):
             th.testing.assert_close(param.grad, twin.grad, rtol=1e-5, atol=1e-9)
+
+
+@pytest.mark.parametrize("gda_mode", ["simultaneous", "alternating"])
+def test_a_step_without_values_has_the_same_gradients_and_checks_them_before_the_weights_change(gda_mode):
+    model = _model("simple_spread_v3", gda_mode=gda_mode)
+    batch = model.replay_buffer.sample(64)
+    context = model._gda_context(batch)
+    fused = model._fused_gda_step()
+    fused.prepare(batch.observations, context)
+    grads = {}
+    for values in (True, False):
+        th.manual_seed(3)
+        losses = fused.step(actor_grads=True, adversary_grads=True, regularize=True, values=values)
+        assert all((value is None) != values for value in losses)
+        grads[values] = (fused.actor_flat_grad.clone(), fused.adversary_flat_grad.clone())
+    assert all(th.equal(a, b) for a, b in zip(grads[True], grads[False]))
+    # a non-finite observation of the first agent: no loss to check, its gradients are caught instead
+    observations = batch.observations.clone()
+    observations[:, 0, 0] = float("nan")
+    fused.prepare(observations, context)
+    before = [param.detach().clone() for module in (model.actor, model.adversary) for param in module.parameters()]
+    name = model.layout.names[0]
+    with pytest.raises(ValueError, match=rf"GDA actor gradient norm is not finite for agents \['{name}'\]"):
+        model._fused_gda_iteration(fused, values=False)
+    after = [param.detach() for module in (model.actor, model.adversary) for param in module.parameters()]
+    assert all(th.equal(a, b) for a, b in zip(before, after))

@@ -330,8 +330,14 @@ class FusedGDAStep:
         opponent: nn.Module | None = None,
         fixed_direction: th.Tensor | None = None,
         training_options: bool = True,
-    ) -> tuple[th.Tensor, th.Tensor]:
-        """Mean Q^i ``[n_agents]`` and the regulariser ``[n_agents]``; fills every buffer for the backward."""
+        values: bool = True,
+    ) -> tuple[th.Tensor | None, th.Tensor | None]:
+        """Mean Q^i ``[n_agents]`` and the regulariser ``[n_agents]``; fills every buffer for the backward.
+
+        :param values: compute those two (else ``None, None``): no gradient needs them (the critics'
+            top layer has a constant gradient, the regulariser's is formed from the raw output), so
+            a step that logs nothing skips the critics' last product, a pass over their last hidden layer.
+        """
         policy = self.policy
         direction = self._perturbation(opponent, fixed_direction, training_options)
         actor_input = self.actor_buffers.inputs[0]
@@ -349,6 +355,8 @@ class FusedGDAStep:
         _linear_(critic.inputs[1], own, self.context.own_weight, self.context.hidden, critic.kinds[0])
         for depth in range(1, len(critic.linears)):
             layer, last = critic.linears[depth], depth == len(critic.linears) - 1
+            if last and not values:
+                return None, None
             out = critic.output if last else critic.inputs[depth + 1]
             _linear_(out, critic.inputs[depth], layer.weight, layer.bias, None if last else critic.kinds[depth])
         mean_q = critic.output.mean(dim=(1, 2))
@@ -428,7 +436,7 @@ class FusedGDAStep:
         step_size = 2.5 / steps
         actor = self.actor_buffers
         for _ in range(steps):
-            self._forward(fixed_direction=direction, training_options=False)
+            self._forward(fixed_direction=direction, training_options=False, values=False)
             self._q_backward()
             actor.backward(self.raw_grad_q, actor.deltas, weights=False, input_grad=True)
             # d(sum_i mean Q^i)/d u is d * mask * the actor-input gradient: its sign is the input gradient's
@@ -444,7 +452,8 @@ class FusedGDAStep:
         regularize: bool,
         opponent: nn.Module | None = None,
         fixed_direction: th.Tensor | None = None,
-    ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        values: bool = True,
+    ) -> tuple[th.Tensor | None, th.Tensor | None, th.Tensor | None]:
         """One forward and backward on the prepared minibatch.
 
         :param actor_grads: write the gradient of ``sum_i (-mean Q^i + c * reg^i)`` (``c = 0`` unless
@@ -454,17 +463,21 @@ class FusedGDAStep:
         :param opponent: perturb with this adversary module (a population snapshot) instead.
         :param fixed_direction: perturb along this direction ``[batch, n_agents, obs]`` instead (the
             per-sample worst case); with ``opponent``, only for an actor half-step.
-        :return: mean Q^i, the regulariser (zeros without ``regularize``) and the actor loss, each ``[n_agents]``.
+        :param values: compute the returned values (the gradients are the same either way).
+        :return: mean Q^i, the regulariser (zeros without ``regularize``) and the actor loss, each
+            ``[n_agents]``; ``None`` each without ``values``.
         """
         if adversary_grads and (opponent is not None or fixed_direction is not None):
             raise ValueError(
                 "adversary gradients need the adversary's own perturbation (no opponent, no fixed direction)"
             )
         policy = self.policy
-        mean_q, regularizer = self._forward(opponent, fixed_direction)
-        if not regularize:
-            regularizer = th.zeros_like(regularizer)
-        actor_loss = -mean_q + self.actor_regularization * regularizer
+        mean_q, regularizer = self._forward(opponent, fixed_direction, values=values)
+        actor_loss = None
+        if values:
+            if not regularize:
+                regularizer = th.zeros_like(regularizer)
+            actor_loss = -mean_q + self.actor_regularization * regularizer
         self._q_backward()
         actor, raw = self.actor_buffers, self.actor_buffers.output
         if actor_grads:

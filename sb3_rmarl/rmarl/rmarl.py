@@ -13,6 +13,7 @@ from stable_baselines3.common.utils import polyak_update
 from sb3_rmarl.common.action_heads import logit_regularizer
 from sb3_rmarl.common.batched import clip_flat_grad_norm_per_agent
 from sb3_rmarl.common.buffers import MultiAgentReplayBufferSamples
+from sb3_rmarl.common.flat_adam import FlatAdam, flat_adam_unsupported
 from sb3_rmarl.maddpg.maddpg import MADDPG
 from sb3_rmarl.maddpg.policies import CriticContext
 from sb3_rmarl.perturbations import LearnedAdversary
@@ -67,8 +68,9 @@ class RMARL(MADDPG):
     :param gda_mode: ``"simultaneous"`` or ``"alternating"``, see above.
     :param gda_backend: how a GDA step computes its gradients, the same maths either way:
         ``"fused"`` (:class:`~sb3_rmarl.rmarl.fused_gda.FusedGDAStep`: a hand-derived backward in
-        preallocated buffers, one actor forward per step; about 1.6x faster per step on CPU, see
-        ``benchmarks/gda_flops.py``),
+        preallocated buffers, one actor forward per step, Adam on one flat buffer per module
+        (:class:`~sb3_rmarl.common.flat_adam.FlatAdam`), the values computed only at the first and
+        last step, which are logged; about 1.8x faster per step on CPU, see ``benchmarks/gda_flops.py``),
         ``"autograd"`` (the reference: :meth:`_gda_forward` and ``backward``), or ``"auto"``
         (default: fused where it supports the policy, else autograd).
     :param adversary_learning_rate: Adam learning rate of the adversaries (default: ``learning_rate``).
@@ -149,6 +151,7 @@ class RMARL(MADDPG):
         self.perturbation_radius = float(perturbation_radius)
         self.gda_steps, self.gda_mode, self.gda_backend = gda_steps, gda_mode, gda_backend
         self._fused_gda: FusedGDAStep | None = None
+        self._flat_adams: dict[str, tuple[th.optim.Optimizer, FlatAdam | None]] = {}
         self.adversary_settings = {
             "perturbation_radius": self.perturbation_radius,
             "adversary_net_arch": [int(size) for size in adversary_net_arch],
@@ -188,6 +191,7 @@ class RMARL(MADDPG):
             "adversary",
             "adversary_target",
             "_fused_gda",
+            "_flat_adams",
             "robustness_options",
             "_smoothness_delta",
         ]
@@ -298,17 +302,40 @@ class RMARL(MADDPG):
             self._fused_gda = FusedGDAStep(self.policy, self.actor_regularization)
         return self._fused_gda
 
+    def _fused_optimizer_step(self, name: str, flat_grad: th.Tensor) -> None:
+        """Adam on the fused step's gradient buffer of ``self.<name>`` (``"actor"`` or ``"adversary"``).
+
+        :class:`~sb3_rmarl.common.flat_adam.FlatAdam` (the same updates in one pass per Adam operation)
+        where it supports the optimiser, else the optimiser's own ``step``.
+        """
+        module = getattr(self, name)
+        cached = self._flat_adams.get(name)
+        if cached is None or cached[0] is not module.optimizer:  # (re)built with the model or its optimiser
+            supported = flat_adam_unsupported(module, module.optimizer) is None
+            cached = self._flat_adams[name] = (
+                module.optimizer,
+                FlatAdam(module, module.optimizer) if supported else None,
+            )
+        flat_adam = cached[1]
+        if flat_adam is None:
+            module.optimizer.step()
+        else:
+            flat_adam.step(flat_grad)
+
     def _fused_gda_iteration(
         self,
         fused: FusedGDAStep,
         opponent: th.nn.Module | None = None,
         actor_direction: th.Tensor | None = None,
-    ) -> tuple[th.Tensor, th.Tensor]:
+        values: bool = True,
+    ) -> tuple[th.Tensor | None, th.Tensor | None]:
         """One GDA step of ``gda_mode`` with :class:`FusedGDAStep` (prepared); actor losses and mean Q^i.
 
         The optimiser steps are :meth:`_optimizer_step`'s (per-agent clipping, then Adam), the clipping
         done on the step's one gradient buffer per module. With ``opponent`` or ``actor_direction`` the
-        step alternates, as :meth:`_alternating_gda_step` does.
+        step alternates, as :meth:`_alternating_gda_step` does. Without ``values`` the step computes
+        the same gradients but neither loss (``None, None``); what it checks for non-finite numbers
+        before the weights change is then the gradient norms instead of the losses.
         """
         simultaneous = self.gda_mode == "simultaneous" and opponent is None and actor_direction is None
         mean_q, _, actor_loss = fused.step(
@@ -317,15 +344,22 @@ class RMARL(MADDPG):
             regularize=True,
             opponent=opponent,
             fixed_direction=actor_direction,
+            values=values,
         )
-        self._check_finite("GDA actor loss", actor_loss)
-        clip_flat_grad_norm_per_agent(fused.actor_flat_grad, self.max_grad_norm)
-        self.actor.optimizer.step()
+        if values:
+            self._check_finite("GDA actor loss", actor_loss)
+        actor_norms = clip_flat_grad_norm_per_agent(fused.actor_flat_grad, self.max_grad_norm)
+        if not values:
+            self._check_finite("GDA actor gradient norm", actor_norms)
+        self._fused_optimizer_step("actor", fused.actor_flat_grad)
         if not simultaneous:  # the authors' order: the adversary against the refreshed actor
-            adversary_q, _, _ = fused.step(actor_grads=False, adversary_grads=True, regularize=False)
-            self._check_finite("GDA adversary loss", adversary_q)
-        clip_flat_grad_norm_per_agent(fused.adversary_flat_grad, self.max_grad_norm)
-        self.adversary.optimizer.step()
+            adversary_q, _, _ = fused.step(actor_grads=False, adversary_grads=True, regularize=False, values=values)
+            if values:
+                self._check_finite("GDA adversary loss", adversary_q)
+        adversary_norms = clip_flat_grad_norm_per_agent(fused.adversary_flat_grad, self.max_grad_norm)
+        if not values:
+            self._check_finite("GDA adversary gradient norm", adversary_norms)
+        self._fused_optimizer_step("adversary", fused.adversary_flat_grad)
         return actor_loss, mean_q
 
     def _policy_update(self, batch: MultiAgentReplayBufferSamples) -> dict[str, th.Tensor]:
@@ -359,8 +393,11 @@ class RMARL(MADDPG):
             gda_step = functools.partial(step, batch, context)
         first_q = None
         try:
-            for _ in range(self.gda_steps):
-                actor_loss, mean_q = gda_step()
+            for index in range(self.gda_steps):
+                if fused is not None:  # only the first and the last step's values are logged: the others skip them
+                    actor_loss, mean_q = gda_step(values=index in (0, self.gda_steps - 1))
+                else:
+                    actor_loss, mean_q = gda_step()
                 first_q = mean_q if first_q is None else first_q
         finally:
             self._smoothness_delta = None
