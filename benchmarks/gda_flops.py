@@ -5,7 +5,8 @@
 
 One GDA step (simultaneous mode, the default) on a fixed minibatch of simple_spread (``N`` agents via
 ``env_kwargs={"N": N}``): forward, backward, per-agent clipping and both Adam steps, timed for the fused
-backend (the default) and the autograd reference. Each sample is the mean step time of ``--block``
+backend (the default; as in an update, 2 of every 20 steps also compute the logged values) and the
+autograd reference. Each sample is the mean step time of ``--block``
 consecutive steps (20: one update's GDA loop, buffers warm as in training); the backends take turns
 sample by sample (A, B, A, B, ...) so that a neighbour's load hits both alike. The large-GEMM peak
 (``2048 x 2048`` times ``2048 x 2048``) is measured before and after in the same process; the table's
@@ -25,6 +26,7 @@ Writes ``benchmarks/results/<--name>.json`` and ``.md`` (``gda_flops`` by defaul
 from __future__ import annotations
 
 import argparse
+import itertools
 import time
 
 import common  # benchmarks/common.py, next to this script
@@ -102,7 +104,14 @@ def gda_step_runner(model: RMARL, batch_size: int):
     if fused is None:
         return lambda: model._simultaneous_gda_step(batch, context)
     fused.prepare(batch.observations, context)
-    return lambda: model._fused_gda_iteration(fused)
+    calls = itertools.count()
+
+    def fused_step() -> None:
+        # as in an update: the first and the last of every gda_steps steps compute the (logged) values
+        values = next(calls) % model.gda_steps in (0, model.gda_steps - 1)
+        model._fused_gda_iteration(fused, values=values)
+
+    return fused_step
 
 
 def compiled_gda_step_runner(model: RMARL, batch_size: int):
