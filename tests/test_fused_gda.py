@@ -123,13 +123,18 @@ REMEDIES = {
     "random radius, alternating": {"random_radius": True, "gda_mode": "alternating"},
     "league": {"adversary_population": 2, "adversary_snapshot_interval": 1},
     "worst case, clean quarter": {"worst_case_steps": 2, "clean_observation_prob": 0.25},
+    "stochastic (noise, random radius)": {"adversary_noise_std": 0.5, "random_radius": True},
+    "noise, alternating": {"adversary_noise_std": 0.3, "gda_mode": "alternating"},
 }
 
 
-def test_a_clean_and_random_radius_step_equals_autograd():
-    """The per-sample scale: drawn at the same point of the random stream, on the actor's input and
-    on the adversary's gradient alike (padded team: the masks apply too)."""
-    model = _model("simple_speaker_listener_v4", clean_observation_prob=0.4, random_radius=True)
+@pytest.mark.parametrize("noise_std", [None, 0.5], ids=["clean and random radius", "with adversary noise"])
+def test_a_clean_and_random_radius_step_equals_autograd(noise_std):
+    """The per-sample scale (and the adversary noise): drawn at the same point of the random stream,
+    on the actor's input and on the adversary's gradient alike (padded team: the masks apply too)."""
+    model = _model(
+        "simple_speaker_listener_v4", clean_observation_prob=0.4, random_radius=True, adversary_noise_std=noise_std
+    )
     batch = model.replay_buffer.sample(128)
     context = model._gda_context(batch)
     model.critic.requires_grad_(False)
@@ -140,6 +145,8 @@ def test_a_clean_and_random_radius_step_equals_autograd():
     fused_q, fused_regularizer, _ = fused.step(actor_grads=True, adversary_grads=True, regularize=True)
     scale = fused.scale.flatten()
     assert 0.25 < float((scale == 0).float().mean()) < 0.55 and 0 < float(scale.max()) < 1  # both options drawn
+    if noise_std is not None:  # the noise's clamp is active on some entries and gates their gradient
+        assert 0 < float(fused.noise_pass.float().mean()) < 1
     th.testing.assert_close(fused_q, mean_q, **TOLERANCE)
     th.testing.assert_close(fused_regularizer, regularizer, **TOLERANCE)
     for name, grad in _grads({"actor": model.actor, "adversary": model.adversary}).items():
@@ -239,15 +246,13 @@ def test_whole_updates_equal_autograd(settings):
 
 
 def test_unsupported_policies_fall_back_to_autograd():
-    model = RMARL("MlpPolicy", make_marl_env("simple_spread_v3"), seed=0, adversary_noise_std=0.5)
-    assert "adversary_noise_std" in fused_gda_unsupported(model.policy)
-    assert model._fused_gda_step() is None
     elu = RMARL("MlpPolicy", make_marl_env("simple_spread_v3"), seed=0, policy_kwargs={"activation_fn": "elu"})
+    assert "activation other than ReLU or tanh" in fused_gda_unsupported(elu.policy)
     assert elu._fused_gda_step() is None
     smooth = RMARL("MlpPolicy", make_marl_env("simple_spread_v3"), seed=0, smoothness_coef=0.5)
     assert "smoothness_coef" in smooth._fused_unsupported() and smooth._fused_gda_step() is None
     with pytest.raises(ValueError, match="does not support"):
-        RMARL("MlpPolicy", make_marl_env("simple_spread_v3"), adversary_noise_std=0.5, gda_backend="fused")
+        RMARL("MlpPolicy", make_marl_env("simple_spread_v3"), smoothness_coef=0.5, gda_backend="fused")
     with pytest.raises(ValueError, match="Unknown gda_backend"):
         RMARL("MlpPolicy", make_marl_env("simple_spread_v3"), gda_backend="jit")
     assert RMARL("MlpPolicy", make_marl_env("simple_spread_v3"), gda_backend="autograd")._fused_gda_step() is None

@@ -251,10 +251,8 @@ ALL_OPTIONS = {
 
 # the options the population excludes, with the rest
 WORST_CASE_OPTIONS = {**ALL_OPTIONS, "adversary_population": 0, "worst_case_steps": 2}
-# without the smoothness term and the adversary noise: the fused GDA step runs
-FUSED_OPTIONS = {
-    key: value for key, value in ALL_OPTIONS.items() if key not in ("smoothness_coef", "adversary_noise_std")
-}
+# without the smoothness term: the fused GDA step runs
+FUSED_OPTIONS = {key: value for key, value in ALL_OPTIONS.items() if key != "smoothness_coef"}
 FUSED_WORST_CASE_OPTIONS = {
     "clean_observation_prob": 0.3,
     "adversary_population": 0,

@@ -27,9 +27,12 @@ actor sees run here too: the per-sample clean/random-radius scale of the perturb
 stream as the reference draws it), an actor half-step against a population snapshot (``opponent``)
 or against a fixed direction (``fixed_direction``: the per-sample worst case).
 
+The adversary's training noise (``adversary_noise_std``) is drawn as the reference draws it too, and
+its clamp to ``[-1, 1]`` gates the adversary's gradient as autograd's clamp does.
+
 Supported: ReLU or tanh actors and critics, the ``gumbel_softmax`` (soft or straight-through hard)
-and ``deterministic`` heads, no adversary training noise. :func:`fused_gda_unsupported` names what
-is not; RMARL then uses the autograd reference (as it does for the smoothness regulariser).
+and ``deterministic`` heads. :func:`fused_gda_unsupported` names what is not; RMARL then uses the
+autograd reference (as it does for the smoothness regulariser).
 """
 
 from __future__ import annotations
@@ -42,6 +45,7 @@ from torch import nn
 from sb3_rmarl.common.action_heads import _MASKED_LOGIT
 from sb3_rmarl.common.batched import BatchedLinear, BatchedMLP
 from sb3_rmarl.maddpg.policies import CriticContext
+from sb3_rmarl.perturbations.base import sample_truncated_normal
 from sb3_rmarl.rmarl.remedies import training_perturbation_scale
 
 if TYPE_CHECKING:
@@ -65,8 +69,6 @@ def _activation_kinds(network: BatchedMLP) -> list[str] | None:
 
 def fused_gda_unsupported(policy: RMARLPolicy) -> str | None:
     """Why the fused step cannot run this policy (``None``: it can)."""
-    if policy.adversary_noise_std is not None:
-        return "adversary_noise_std is set (training noise under the adversary)"
     for name in ("actor", "critic", "adversary"):
         if _activation_kinds(getattr(policy, name)) is None:
             return f"the {name} uses an activation other than ReLU or tanh"
@@ -263,6 +265,8 @@ class FusedGDAStep:
         n_agents, act_dim = policy.layout.n_agents, policy.layout.max_act_dim
         self.direction = th.empty(n_agents, batch_size, policy.layout.max_obs_dim, device=device)
         self.scaled_direction = th.empty_like(self.direction)
+        self.noisy_direction = th.empty_like(self.direction)
+        self.noise_pass: th.Tensor | None = None  # where the last step's noisy direction was inside [-1, 1]
         self.scale: th.Tensor | None = None  # the last step's per-sample perturbation scale, [1, batch, 1]
         shape = (n_agents, batch_size, act_dim)
         self.soft, self.actions, self.own = (th.empty(shape, device=device) for _ in range(3))
@@ -315,15 +319,27 @@ class FusedGDAStep:
             linears = None if opponent is None else [m for m in opponent.net if isinstance(m, BatchedLinear)]
             adversary_out = _mask_(self.adversary_buffers.forward(linears), self.adversary_out_mask)
             th.tanh(adversary_out, out=self.direction)
-        scale = None
+        direction, scale, self.noise_pass = self.direction, None, None
         if policy.training and training_options:
+            if policy.adversary_noise_std is not None:
+                direction = self._add_noise(direction, policy.adversary_noise_std)
             scale = training_perturbation_scale(
                 self.direction.shape[1], policy.clean_observation_prob, policy.random_radius, self.direction.device
             )
         self.scale = None if scale is None else scale.transpose(0, 1)  # agent-major: [1, batch, 1]
         if self.scale is None:
-            return self.direction
-        return th.mul(self.direction, self.scale, out=self.scaled_direction)
+            return direction
+        return th.mul(direction, self.scale, out=self.scaled_direction)
+
+    def _add_noise(self, direction: th.Tensor, std: float) -> th.Tensor:
+        """``clamp(direction + noise, -1, 1)``, the truncated-normal noise of
+        :meth:`RMARLPolicy.training_direction` drawn as it draws it (batch-major, on the CPU generator);
+        :attr:`noise_pass` keeps where the gradient passes the clamp (inside the bounds, inclusive, as autograd's)."""
+        n_agents, batch_size, obs_dim = direction.shape
+        noise = sample_truncated_normal((batch_size, n_agents, obs_dim), std, -1.0, 1.0).to(direction.device)
+        noisy = th.add(direction, noise.transpose(0, 1), out=self.noisy_direction)
+        self.noise_pass = (noisy >= -1.0).logical_and_(noisy <= 1.0)
+        return noisy.clamp_(-1.0, 1.0)
 
     def _forward(
         self,
@@ -495,6 +511,7 @@ class FusedGDAStep:
             adversary = self.adversary_buffers
             direction_grad = _mask_(actor.input_grad, self.actor_mask).mul_(policy.perturbation_radius)
             _mask_(direction_grad, self.scale)  # the per-sample scale multiplies the direction
+            _mask_(direction_grad, self.noise_pass)  # the noise's clamp
             out_grad = adversary.deltas[-1]
             th.ops.aten.tanh_backward.grad_input(direction_grad, self.direction, grad_input=out_grad)
             _mask_(out_grad, self.adversary_out_mask)
