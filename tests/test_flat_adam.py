@@ -37,6 +37,15 @@ def assert_same_training(reference, reference_optimizer, flat_module, flat_optim
         assert all(th.equal(entries[key], got_state[index][key]) for key in entries)
 
 
+def step_both(flat_adam, reference, reference_optimizer, seed):
+    """One step of each on the same random gradient: FlatAdam on its module, the reference on its own."""
+    th.manual_seed(seed)
+    flat_adam.step(flat_gradient(flat_adam.module))
+    th.manual_seed(seed)
+    flat_gradient(reference)
+    reference_optimizer.step()
+
+
 @pytest.mark.parametrize(
     "adam_kwargs",
     [
@@ -56,11 +65,7 @@ def test_flat_steps_equal_the_optimizers_own_bitwise(adam_kwargs):
         if step == 6:  # a learning-rate schedule writes the group's lr between steps
             for optimizer in (reference_optimizer, flat_optimizer):
                 optimizer.param_groups[0]["lr"] = 0.003
-        th.manual_seed(100 + step)
-        flat_adam.step(flat_gradient(flat_module))
-        th.manual_seed(100 + step)
-        flat_gradient(reference)
-        reference_optimizer.step()
+        step_both(flat_adam, reference, reference_optimizer, seed=100 + step)
         assert_same_training(reference, reference_optimizer, flat_module, flat_optimizer)
     # the flat buffers are what the module and the optimiser hold
     assert flat_adam.flat_params.data_ptr() == next(flat_module.parameters()).data_ptr()
@@ -86,11 +91,7 @@ def test_a_loaded_state_is_picked_up_at_the_next_step():
         target.load_state_dict(copy.deepcopy(other.state_dict()))
         target_optimizer.load_state_dict(copy.deepcopy(other_optimizer.state_dict()))
     for step in range(4):
-        th.manual_seed(200 + step)
-        flat_adam.step(flat_gradient(flat_module))
-        th.manual_seed(200 + step)
-        flat_gradient(reference)
-        reference_optimizer.step()
+        step_both(flat_adam, reference, reference_optimizer, seed=200 + step)
     assert_same_training(reference, reference_optimizer, flat_module, flat_optimizer)
 
 
