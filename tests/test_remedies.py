@@ -313,6 +313,18 @@ def test_bad_options_fail_in_one_line(options, message):
         RMARL("MlpPolicy", make_marl_env("simple_spread_v3"), **options)
 
 
+def test_the_recommended_configuration_is_one_named_option_set_in_python_and_yaml():
+    from sb3_rmarl.rmarl import RECOMMENDED_OPTIONS
+    from sb3_rmarl.zoo.config import load_hyperparams
+
+    robust = load_hyperparams("rmarl", "simple_spread_v3", variant="robust")
+    assert robust == load_hyperparams("rmarl", "simple_spread_v3", variant="worst_case_clean_critic")
+    assert {key: robust[key] for key in RECOMMENDED_OPTIONS} == RECOMMENDED_OPTIONS
+    model = make_model(**RECOMMENDED_OPTIONS)
+    assert model.robustness_options.worst_case_steps == 5 and model.robustness_options.clean_rollouts_and_targets
+    assert model._fused_gda_step() is not None
+
+
 def test_every_option_has_a_yaml_variant():
     from sb3_rmarl.zoo.config import load_hyperparams
 

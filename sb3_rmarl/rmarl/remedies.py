@@ -43,6 +43,16 @@ from typing import Any
 import torch as th
 from torch import nn
 
+# The recommended robust configuration (issue 10's robustness matrix, results/robustness/): the actors train
+# against the per-sample worst case on their critics on half the samples, and the critics learn from clean
+# rollouts and targets. On simple_spread (3 seeds, paper budget) it keeps MADDPG's clean reward and far more
+# than MADDPG and paper-RMARL under the worst unseen attack. YAML variant `robust` (= `worst_case_clean_critic`).
+RECOMMENDED_OPTIONS: dict[str, Any] = {
+    "clean_observation_prob": 0.5,
+    "worst_case_steps": 5,
+    "clean_rollouts_and_targets": True,
+}
+
 
 @dataclass(frozen=True)
 class RobustnessOptions:

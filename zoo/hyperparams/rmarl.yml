@@ -94,7 +94,9 @@ variants:
     perturbation_radius: 0.5
     clean_observation_prob: 0.5
     worst_case_steps: 5
-  worst_case_clean_critic:  # worst_case_half_clean with clean rollouts and critic targets (MADDPG's critic data)
+  worst_case_clean_critic: &robust  # worst_case_half_clean with clean rollouts and critic targets (MADDPG's critic data)
     clean_observation_prob: 0.5
     worst_case_steps: 5
     clean_rollouts_and_targets: true
+  # The recommended robust configuration (sb3_rmarl.rmarl.RECOMMENDED_OPTIONS; the robustness matrix in the README)
+  robust: *robust
