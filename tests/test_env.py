@@ -211,6 +211,10 @@ def test_errors_name_the_culprit():
     discrete.reset(seed=0)
     with pytest.raises(ValueError, match=r"out of range for agents \['speaker_0'\]"):
         discrete.step(np.array([3, 4]))  # the speaker has 3 choices, the listener 5
+    with warnings.catch_warnings():  # a whole number too large for int64: refused before any cast warns
+        warnings.simplefilter("error")
+        with pytest.raises(ValueError, match=r"out of range for agents \['listener_0'\]"):
+            discrete.step(np.array([0.0, 1e30]))
     with pytest.raises(ValueError, match=r"action has shape \(2, 5\).*\(2,\)"):
         discrete.step(np.zeros((2, 5)))
     with pytest.raises(ValueError, match="whole numbers"):

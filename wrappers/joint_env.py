@@ -128,16 +128,16 @@ class MultiAgentJointEnv(gym.Env):
 
         if np.issubdtype(action.dtype, np.floating) and not np.all(np.isfinite(action) & (action == np.round(action))):
             raise ValueError(f"discrete action must hold whole numbers, got {action.tolist()}")
-        choices = action.astype(np.int64)
+        # the range is checked before the cast: a huge whole number would not survive it
         out_of_range = [
-            name for name, n, a in zip(layout.names, layout.act_dims, choices, strict=True) if not 0 <= a < n
+            name for name, n, a in zip(layout.names, layout.act_dims, action, strict=True) if not 0 <= a < n
         ]
         if out_of_range:
             raise ValueError(
-                f"discrete action {choices.tolist()} out of range for agents {out_of_range} "
+                f"discrete action {action.tolist()} out of range for agents {out_of_range} "
                 f"(valid choices: 0 .. n-1 with n = {list(layout.act_dims)})"
             )
-        return {name: int(a) for name, a in zip(layout.names, choices, strict=True)}
+        return {name: int(a) for name, a in zip(layout.names, action.astype(np.int64), strict=True)}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         """Start a new episode.
