@@ -30,11 +30,13 @@ def flat_adam_unsupported(module: nn.Module, optimizer: th.optim.Optimizer) -> s
 class FlatAdam:
     """Adam steps of a batched module as one tensor, the same updates as the module's ``th.optim.Adam``.
 
-    ``th.optim.Adam`` runs its handful of elementwise passes once per parameter tensor: six tensors
-    for a two-hidden-layer MLP, a few thousand floats each, so that dispatch and not arithmetic is
-    most of the cost (``benchmarks/gda_flops.py``: about 165 us a step against about 40 us for one
-    tensor of the same 17k floats). Here the module's parameters and the optimiser's two moments are
-    rows of ``[n_agents, parameters per agent]`` buffers, each agent's weights and biases in
+    ``th.optim.Adam`` runs its handful of elementwise passes once per parameter tensor: six tensors for
+    a two-hidden-layer MLP, a few thousand floats each, so that dispatch and not arithmetic is most of
+    the cost (a micro-benchmark beside other work on the 2-core machine: about 165 us a step against
+    about 40 us for one tensor of the same 17k floats; ``benchmarks/gda_flops.py``'s GDA step went from
+    5.51 ms to 4.92 ms, two runs on the same host at a 163 GFLOP/s GEMM peak, with this and the skipped
+    logged values). Here the module's parameters and the optimiser's two moments are rows of
+    ``[n_agents, parameters per agent]`` buffers, each agent's weights and biases in
     ``module.parameters()`` order (the layout of the fused GDA step's flat gradients), and the tensors
     that the module and the optimiser hold are views into them; a step is one call of the functional
     ``th.optim.adam.adam`` on the three buffers (elementwise, so bitwise what the per-tensor step
@@ -99,10 +101,10 @@ class FlatAdam:
             (as :class:`~sb3_rmarl.rmarl.fused_gda.FusedGDAStep` sets them) for a fresh optimiser's
             first step, which is the optimiser's own.
         """
-        if any(len(self.optimizer.state[param]) == 0 for param in self.params):
-            self.optimizer.step()  # creates the state as Adam does; the buffers follow at the next step
-            return
-        if not self._intact():
+        if not self._intact():  # the first step, or something replaced the viewed tensors
+            if any(len(self.optimizer.state[param]) == 0 for param in self.params):
+                self.optimizer.step()  # creates the state as Adam does; the buffers follow at the next step
+                return
             self._bind()
         if flat_grad.shape != self.flat_params.shape:
             raise ValueError(
