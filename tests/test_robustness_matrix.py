@@ -29,6 +29,23 @@ def test_plan_tests_every_victim_under_every_attack_it_never_saw():
     assert all(position[requirement] < position[job] for job in jobs for requirement in job.requires())
 
 
+def test_each_test_action_mode_is_its_own_set_of_tests():
+    deterministic = plan_matrix(["simple_spread_v3"], ["maddpg"], [0, 1])
+    both = plan_matrix(["simple_spread_v3"], ["maddpg"], [0, 1], ("deterministic", "sampled"))
+    tests = [job for job in both if job.kind == "test"]
+    assert [job for job in both if job.kind != "test"] == [job for job in deterministic if job.kind != "test"]
+    assert len(tests) == 2 * sum(job.kind == "test" for job in deterministic)
+    assert len({job.key for job in tests}) == len(tests) and len({job.result_path("o") for job in tests}) == len(tests)
+    sampled = MatrixJob("test", "simple_spread_v3", "maddpg", 0, "clean", "sampled")
+    assert sampled.key == "test:simple_spread_v3/maddpg_s0@clean~sampled"
+    # deterministic tests keep the names of grids made before the modes existed
+    assert MatrixJob("test", "simple_spread_v3", "maddpg", 0, "clean").key == "test:simple_spread_v3/maddpg_s0@clean"
+    with pytest.raises(
+        ValueError, match=r"test actions must be some of \['deterministic', 'sampled'\], got \['mean'\]"
+    ):
+        plan_matrix(["simple_spread_v3"], ["maddpg"], [0, 1], ("mean",))
+
+
 def test_the_transfer_attack_needs_two_seeds():
     with pytest.raises(ValueError, match="at least 2 --seeds"):
         plan_matrix(["simple_spread_v3"], ["maddpg"], [0])
@@ -86,6 +103,23 @@ def test_robustness_matrix_end_to_end_reusing_a_reproduce_grid(tmp_path):
     again = subprocess.run(reordered, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stdout + again.stderr
     assert "0 to run" in again.stdout
+
+    # the grid grows by the sampled test actions: only their tests run, the report holds both modes
+    both = [*command, "--test-actions", "deterministic", "sampled"]
+    grown = subprocess.run(both, capture_output=True, text=True, timeout=600)
+    assert grown.returncode == 0, grown.stdout + grown.stderr
+    n_tests = sum(job.startswith("test:") for job in matrix["jobs"])
+    assert f"{n_tests} to run" in grown.stdout and "train:" not in grown.stdout
+    sampled = json.loads((output / "tests/simple_spread_v3/maddpg_s0@clean~sampled.json").read_text())
+    deterministic = json.loads((output / "tests/simple_spread_v3/maddpg_s0@clean.json").read_text())
+    assert sampled["job"]["actions"] == "sampled" and sampled["mean"] != deterministic["mean"]
+    matrix = json.loads((output / "matrix.json").read_text())
+    assert matrix["results"] == matrix["results_by_test_actions"]["deterministic"]
+    assert matrix["results_by_test_actions"]["sampled"]["simple_spread_v3"]["maddpg"]["cells"]["clean"]["per_seed"][
+        0
+    ] == pytest.approx(sampled["mean"])
+    assert "mpe2 scale, sampled test actions" in (output / "matrix.md").read_text()
+    assert (output / "matrix_sampled.png").read_bytes()[:4] == b"\x89PNG"
 
 
 def _row(clean, worst, clean_cost=None):

@@ -10,6 +10,12 @@ attacks it did not train against ("unseen"), and the clean cost against MADDPG.
 A victim is an algorithm, or ``algo:variant`` for a named option set of its YAML's ``variants``
 section (e.g. ``rmarl:alternating``). Victims train clean (RMARL with its own adversary).
 
+The victims act at test time in one or both of :data:`TEST_ACTIONS` (``--test-actions``): the mode of
+their Gumbel-Softmax head (SB3's ``deterministic=True``, one-hot) and a sample of it (the MADDPG and
+RMARL authors' protocol). With mpe2's continuous actions the env receives the soft vector during
+training, so a policy whose logits stay flat is judged on moves it never made in the mode; the two
+reports side by side show where that matters. Learned attackers always train against the mode.
+
 Same grid machinery as ``reproduce`` (:mod:`sb3_rmarl.zoo.grid`): resumable, ``local`` or ``ray``.
 """
 
@@ -41,6 +47,7 @@ ATTACK_LABELS = {
     "chi-transfer": "other seed's chi*",
 }
 REFERENCE_RMARL = "rmarl"  # the paper-faithful RMARL whose chi* the transfer attack uses
+TEST_ACTIONS = ("deterministic", "sampled")
 
 
 def is_robust_victim(victim: str) -> bool:
@@ -73,6 +80,7 @@ class MatrixSettings:
     radius: float = 1.0
     yaml_dir: str = ""
     threads: int = 1
+    test_actions: tuple[str, ...] = ("deterministic",)  # chooses test jobs: a grid may grow by a mode
 
     def yaml_path(self, algo: str) -> Path:
         return (Path(self.yaml_dir) if self.yaml_dir else HYPERPARAMS_DIR) / f"{algo}.yml"
@@ -87,14 +95,22 @@ class MatrixJob:
     victim: str
     seed: int
     attack: str = ""
+    actions: str = "deterministic"  # a test's victim actions, one of TEST_ACTIONS
 
     @property
     def run_name(self) -> str:
         return f"{self.victim.replace(':', '-')}_s{self.seed}"
 
     @property
+    def test_name(self) -> str:
+        """``<run>@<attack>``, with ``~sampled`` for sampled test actions (older grids' names stay valid)."""
+        return f"{self.run_name}@{self.attack}" + ("" if self.actions == "deterministic" else f"~{self.actions}")
+
+    @property
     def key(self) -> str:
-        return f"{self.kind}:{self.env_id}/{self.run_name}" + (f"@{self.attack}" if self.kind == "test" else "")
+        if self.kind == "test":
+            return f"test:{self.env_id}/{self.test_name}"
+        return f"{self.kind}:{self.env_id}/{self.run_name}"
 
     def run_dir(self, output: str | Path) -> Path:
         return Path(output) / "runs" / self.env_id / self.run_name
@@ -104,7 +120,7 @@ class MatrixJob:
             return self.run_dir(output) / "train.json"
         if self.kind == "attacker":
             return self.run_dir(output) / "attacker.json"
-        return Path(output) / "tests" / self.env_id / f"{self.run_name}@{self.attack}.json"
+        return Path(output) / "tests" / self.env_id / f"{self.test_name}.json"
 
     def requires(self) -> tuple[MatrixJob, ...]:
         trained = MatrixJob("train", self.env_id, self.victim, self.seed)
@@ -180,26 +196,38 @@ class MatrixJob:
         else:
             config = attack_config("none" if name == "clean" else name, settings.radius)
         report = evaluate_robustness(
-            self._victim(settings), self.env_id, {name: config}, settings.test_episodes, seed=20_000 + self.seed
+            self._victim(settings),
+            self.env_id,
+            {name: config},
+            settings.test_episodes,
+            seed=20_000 + self.seed,
+            deterministic=self.actions == "deterministic",
         )
         grid.write_json(self.result_path(settings.output), {"job": asdict(self), **asdict(report.results[0])})
         return True
 
 
-def plan_matrix(env_ids: list[str], victims: list[str], seeds: list[int]) -> list[MatrixJob]:
-    """Trainings first (the reference RMARL too: its chi* is the transfer attack), then attackers, then tests."""
+def plan_matrix(
+    env_ids: list[str], victims: list[str], seeds: list[int], test_actions: tuple[str, ...] = ("deterministic",)
+) -> list[MatrixJob]:
+    """Trainings first (the reference RMARL too: its chi* is the transfer attack), then attackers, then
+    tests (every attack in each of ``test_actions``)."""
     if len(seeds) < 2:
         raise ValueError("robustness needs at least 2 --seeds: the transfer attack uses another seed's chi*")
+    unknown = [actions for actions in test_actions if actions not in TEST_ACTIONS]
+    if unknown or not test_actions:
+        raise ValueError(f"test actions must be some of {list(TEST_ACTIONS)}, got {list(test_actions)}")
     trained_victims = list(dict.fromkeys([REFERENCE_RMARL, *victims]))
     trains = [MatrixJob("train", env, victim, seed) for env in env_ids for victim in trained_victims for seed in seeds]
     attackers = [MatrixJob("attacker", env, victim, seed) for env in env_ids for victim in victims for seed in seeds]
     tests = []
-    for env in env_ids:
-        for victim in victims:
-            for seed in seeds:
-                for attack in victim_attacks(victim):
-                    name = transfer_attack(seeds, seed) if attack == "chi-transfer" else attack
-                    tests.append(MatrixJob("test", env, victim, seed, name))
+    for actions in dict.fromkeys(test_actions):
+        for env in env_ids:
+            for victim in victims:
+                for seed in seeds:
+                    for attack in victim_attacks(victim):
+                        name = transfer_attack(seeds, seed) if attack == "chi-transfer" else attack
+                        tests.append(MatrixJob("test", env, victim, seed, name, actions))
     return trains + attackers + tests
 
 
@@ -207,9 +235,11 @@ def plan_matrix(env_ids: list[str], victims: list[str], seeds: list[int]) -> lis
 # The report
 
 
-def collect_matrix(output: Path, env_ids: list[str], victims: list[str], seeds: list[int]) -> dict[str, Any]:
-    """Per scenario and victim: each attack's mean and 95% CI over seeds (mpe2 and paper scale), the
-    worst case over the unseen attacks, and the clean cost against MADDPG."""
+def collect_matrix(
+    output: Path, env_ids: list[str], victims: list[str], seeds: list[int], actions: str = "deterministic"
+) -> dict[str, Any]:
+    """Per scenario and victim, for the tests in ``actions``: each attack's mean and 95% CI over seeds
+    (mpe2 and paper scale), the worst case over the unseen attacks, and the clean cost against MADDPG."""
     summary: dict[str, Any] = {}
     for env_id in env_ids:
         rows: dict[str, Any] = {}
@@ -219,7 +249,7 @@ def collect_matrix(output: Path, env_ids: list[str], victims: list[str], seeds: 
                 tests = []
                 for seed in seeds:
                     name = transfer_attack(seeds, seed) if attack == "chi-transfer" else attack
-                    result = grid.read_result(MatrixJob("test", env_id, victim, seed, name), output)
+                    result = grid.read_result(MatrixJob("test", env_id, victim, seed, name, actions), output)
                     if result is not None:
                         tests.append(result)
                 if not tests:
@@ -269,23 +299,43 @@ def outcome_of(row: dict[str, Any], rows: dict[str, Any]) -> dict[str, Any] | No
     return {**verdict, "meets": all(verdict.values())}
 
 
-def matrix_markdown(summary: dict[str, Any], settings: MatrixSettings) -> str:
+_TEST_ACTIONS_TEXT = {
+    "deterministic": "deterministic test actions (the mode: one-hot)",
+    "sampled": "sampled test actions (Gumbel-Softmax, the authors' protocol)",
+}
+
+
+def matrix_markdown(summaries: dict[str, dict[str, Any]], settings: MatrixSettings) -> str:
+    """The report of every test-action mode in ``summaries`` (mode -> :func:`collect_matrix`'s summary)."""
     lines = [
         "# Robustness matrix: attacks the models never trained against",
         "",
-        f"Budget {settings.budget}; seeds {settings.seeds}; {settings.test_episodes} deterministic test episodes per "
-        f"seed and attack; radius d = {settings.radius:g}; learned attacker {settings.attacker_steps} steps. Cells: "
-        "mean over seeds +- 95% CI (Student t over seeds). 'worst unseen' = the lowest mean over every attack "
-        "except clean and the victim's own chi*; 'clean cost' = share of MADDPG's clean reward lost.",
+        f"Budget {settings.budget}; seeds {settings.seeds}; {settings.test_episodes} test episodes per seed, "
+        f"attack and test-action mode ({', '.join(summaries)}); radius d = {settings.radius:g}; learned attacker "
+        f"{settings.attacker_steps} steps (trained against the deterministic victim). Cells: mean over seeds "
+        "+- 95% CI (Student t over seeds). 'worst unseen' = the lowest mean over every attack except clean and "
+        "the victim's own chi*; 'clean cost' = share of MADDPG's clean reward lost.",
         "",
     ]
+    for actions, summary in summaries.items():
+        lines += _summary_markdown(summary, "" if actions == "deterministic" else f", {_TEST_ACTIONS_TEXT[actions]}")
+    return "\n".join(lines)
+
+
+def _summary_markdown(summary: dict[str, Any], mode_text: str) -> list[str]:
+    lines: list[str] = []
     for env_id, rows in summary.items():
         for scale in ("mpe2", "paper"):
             key, ci_key = ("mean", "ci95") if scale == "mpe2" else ("paper_mean", "paper_ci95")
             if not any(key in cell for row in rows.values() for cell in row["cells"].values()):
                 continue
             header = ["victim", *[ATTACK_LABELS[attack] for attack in ATTACKS], "worst unseen", "clean cost"]
-            lines += [f"## {env_id} ({scale} scale)", "", "| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
+            lines += [
+                f"## {env_id} ({scale} scale{mode_text})",
+                "",
+                "| " + " | ".join(header) + " |",
+                "|---" * len(header) + "|",
+            ]
             for victim, row in rows.items():
                 cells = [_format(row["cells"].get(attack), key, ci_key) for attack in ATTACKS]
                 worst = row.get("worst_unseen")
@@ -303,7 +353,7 @@ def matrix_markdown(summary: dict[str, Any], settings: MatrixSettings) -> str:
         if verdicts:
             lines += [
                 f"## {env_id}: the bar (worst unseen above MADDPG's and paper-RMARL's, clean cost <= "
-                f"{MAX_CLEAN_COST:.0%}; means over seeds)",
+                f"{MAX_CLEAN_COST:.0%}; means over seeds{mode_text})",
                 "",
                 "| victim | beats MADDPG's worst unseen | beats paper-RMARL's | clean cost <= 5% | meets the bar |",
                 "|---|---|---|---|---|",
@@ -312,7 +362,7 @@ def matrix_markdown(summary: dict[str, Any], settings: MatrixSettings) -> str:
                 marks = ["yes" if verdict[key] else "no" for key in (*OUTCOME_CRITERIA, "meets")]
                 lines.append(f"| {victim} | " + " | ".join(marks) + " |")
             lines.append("")
-    return "\n".join(lines)
+    return lines
 
 
 def _format(cell: dict[str, Any] | None, key: str, ci_key: str) -> str:
@@ -322,7 +372,7 @@ def _format(cell: dict[str, Any] | None, key: str, ci_key: str) -> str:
     return f"{cell[key]:.1f}" + ("" if ci is None else f" +- {ci:.1f}")
 
 
-def plot_matrix(summary: dict[str, Any], path: Path) -> Path:
+def plot_matrix(summary: dict[str, Any], path: Path, actions: str = "deterministic") -> Path:
     """Grouped bars per attack (one bar per victim, 95% CI over seeds), one panel per scenario."""
     import matplotlib
 
@@ -337,7 +387,8 @@ def plot_matrix(summary: dict[str, Any], path: Path) -> Path:
             errors = [row["cells"].get(attack, {}).get("ci95") or 0.0 for attack in ATTACKS]
             axis.bar(np.arange(len(ATTACKS)) + index * width, means, width, yerr=errors, label=victim, capsize=2)
         axis.set_xticks(np.arange(len(ATTACKS)) + 0.4 - width / 2, [ATTACK_LABELS[a] for a in ATTACKS], rotation=15)
-        axis.set(ylabel="test team reward (mpe2 scale)", title=f"{env_id}: robustness under unseen attacks")
+        title = f"{env_id}: robustness under unseen attacks ({actions} test actions)"
+        axis.set(ylabel="test team reward (mpe2 scale)", title=title)
         axis.legend(fontsize=8)
     return save_figure(figure, path)
 
@@ -359,6 +410,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--yaml-dir", default="", help="a folder of <algo>.yml files instead of zoo/hyperparams/")
     parser.add_argument(
         "--reuse", default="", help="a reproduce grid folder: its clean runs (and RMARL's) serve as trained victims"
+    )
+    parser.add_argument(
+        "--test-actions",
+        nargs="+",
+        choices=TEST_ACTIONS,
+        default=["deterministic"],
+        help="how victims act in the tests: the mode of their action distribution, a sample of it, or both",
     )
     grid.add_backend_arguments(parser, default_output="results/robustness")
 
@@ -383,6 +441,7 @@ def check_matrix_arguments(args: argparse.Namespace) -> tuple[list[str], list[st
         radius=args.radius,
         yaml_dir=str(Path(args.yaml_dir).resolve()) if args.yaml_dir else "",
         threads=getattr(args, "threads", 1),
+        test_actions=tuple(dict.fromkeys(args.test_actions)),
     )
     for victim in dict.fromkeys([REFERENCE_RMARL, *args.victims]):
         algo, _, variant = victim.partition(":")
@@ -437,9 +496,10 @@ def robustness(args: argparse.Namespace) -> dict[str, Any]:
     output.mkdir(parents=True, exist_ok=True)
     # the seeds only choose jobs (each result is one seed's; a transfer names its source seed): a
     # grid grows by more seeds, while the settings every result depends on must stay the same
-    per_result = {k: v for k, v in asdict(settings).items() if k not in ("output", "threads", "seeds")}
+    chooses_jobs = ("output", "threads", "seeds", "test_actions")
+    per_result = {key: value for key, value in asdict(settings).items() if key not in chooses_jobs}
     grid.check_settings_file(output, per_result)
-    jobs = plan_matrix(env_ids, victims, settings.seeds)
+    jobs = plan_matrix(env_ids, victims, settings.seeds, settings.test_actions)
     if args.reuse:
         reused = reuse_reproduce_runs(Path(args.reuse), jobs, settings)
         print(f"robustness: reused {len(reused)} trained runs of {args.reuse}: {', '.join(reused) or 'none'}")
@@ -449,20 +509,24 @@ def robustness(args: argparse.Namespace) -> dict[str, Any]:
     )
     start = time.perf_counter()
     failures, signum = grid.execute_grid("robustness", jobs, settings, args)
-    summary = collect_matrix(output, env_ids, victims, settings.seeds)
-    (output / "matrix.md").write_text(matrix_markdown(summary, settings))
-    if any(row["cells"] for rows in summary.values() for row in rows.values()):
-        plot_matrix(summary, output / "matrix.png")
+    summaries = {
+        actions: collect_matrix(output, env_ids, victims, settings.seeds, actions) for actions in settings.test_actions
+    }
+    (output / "matrix.md").write_text(matrix_markdown(summaries, settings))
+    for index, (actions, summary) in enumerate(summaries.items()):
+        if any(row["cells"] for rows in summary.values() for row in rows.values()):
+            plot_matrix(summary, output / ("matrix.png" if index == 0 else f"matrix_{actions}.png"), actions)
     statuses = grid.statuses_of(jobs, output)
     grid.write_json(
         output / "matrix.json",
         {
             "settings": asdict(settings),
-            "results": summary,
+            "results": summaries[settings.test_actions[0]],  # the first --test-actions mode
+            "results_by_test_actions": summaries,
             "jobs": statuses,
             "wall_time_s": grid.accumulated_wall_time(output / "matrix.json", start),
         },
     )
     print((output / "matrix.md").read_text())
     grid.conclude("robustness", statuses, failures, signum)
-    return summary
+    return summaries
