@@ -13,8 +13,9 @@ section (e.g. ``rmarl:alternating``). Victims train clean (RMARL with its own ad
 The victims act at test time in one or both of :data:`TEST_ACTIONS` (``--test-actions``): the mode of
 their Gumbel-Softmax head (SB3's ``deterministic=True``, one-hot) and a sample of it (the MADDPG and
 RMARL authors' protocol). With mpe2's continuous actions the env receives the soft vector during
-training, so a policy whose logits stay flat is judged on moves it never made in the mode; the two
-reports side by side show where that matters. Learned attackers always train against the mode.
+training, so in the mode a policy whose logits stay flat makes moves (and sends messages) it never
+made in training; the two reports side by side show where that matters. Learned attackers always train
+against the mode.
 
 Same grid machinery as ``reproduce`` (:mod:`sb3_rmarl.zoo.grid`): resumable, ``local`` or ``ray``.
 """
