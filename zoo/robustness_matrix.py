@@ -300,9 +300,10 @@ def outcome_of(row: dict[str, Any], rows: dict[str, Any]) -> dict[str, Any] | No
     return {**verdict, "meets": all(verdict.values())}
 
 
-_TEST_ACTIONS_TEXT = {
-    "deterministic": "deterministic test actions (the mode: one-hot)",
-    "sampled": "sampled test actions (Gumbel-Softmax, the authors' protocol)",
+# what a mode's section headers add (the deterministic tables keep the headers they had before the modes)
+_TEST_ACTIONS_SUFFIX = {
+    "deterministic": "",
+    "sampled": ", sampled test actions (Gumbel-Softmax, the authors' protocol)",
 }
 
 
@@ -319,7 +320,7 @@ def matrix_markdown(summaries: dict[str, dict[str, Any]], settings: MatrixSettin
         "",
     ]
     for actions, summary in summaries.items():
-        lines += _summary_markdown(summary, "" if actions == "deterministic" else f", {_TEST_ACTIONS_TEXT[actions]}")
+        lines += _summary_markdown(summary, _TEST_ACTIONS_SUFFIX[actions])
     return "\n".join(lines)
 
 

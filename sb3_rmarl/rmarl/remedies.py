@@ -46,8 +46,9 @@ from torch import nn
 # The recommended robust configuration (issue 10's robustness matrix, results/robustness/): the actors train
 # against the per-sample worst case on their critics on half the samples, and the critics learn from clean
 # rollouts and targets. On simple_spread (3 seeds, paper budget) it keeps MADDPG's clean reward and far more
-# than MADDPG and paper-RMARL under the worst unseen attack; on speaker_listener (3 seeds) it beats paper-RMARL
-# but not MADDPG (README). YAML variant `robust` (= `worst_case_clean_critic`).
+# than MADDPG and paper-RMARL under the worst unseen attack. It does not meet that bar elsewhere: on
+# speaker_listener (5 seeds) it has the best worst case but a 27-72% clean cost, on push (3 seeds) a lower
+# two-team worst case than MADDPG and a 13% clean cost (README). YAML variant `robust` (= `worst_case_clean_critic`).
 RECOMMENDED_OPTIONS: dict[str, Any] = {
     "clean_observation_prob": 0.5,
     "worst_case_steps": 5,
