@@ -8,8 +8,18 @@ import numpy as np
 import pytest
 from zoo_helpers import tiny_yaml_dir
 
+from sb3_rmarl.zoo import grid
 from sb3_rmarl.zoo.config import load_hyperparams
-from sb3_rmarl.zoo.robustness_matrix import ATTACKS, UNSEEN_ATTACKS, MatrixJob, outcome_of, plan_matrix
+from sb3_rmarl.zoo.robustness_matrix import (
+    ATTACKS,
+    UNSEEN_ATTACKS,
+    MatrixJob,
+    MatrixSettings,
+    collect_matrix,
+    matrix_markdown,
+    outcome_of,
+    plan_matrix,
+)
 
 
 def test_plan_tests_every_victim_under_every_attack_it_never_saw():
@@ -140,3 +150,49 @@ def test_the_bar_needs_both_worst_cases_beaten_and_at_most_5pct_clean_cost(clean
     assert verdict["beats_rmarl_worst_unseen"] is (worst > -140.0)
     assert verdict["clean_cost_at_most_5pct"] is (clean_cost <= 0.05)
     assert outcome_of(_row(-52.0, worst, clean_cost), {"maddpg": rows["maddpg"]}) is None  # no paper-RMARL yet
+
+
+def _write_team_tests(output, env_id, team_rewards):
+    """Fake test results of MADDPG seeds 0 and 1: ``team_rewards[attack] = (adversary, agent)`` on seed 0,
+    seed 1 one lower for both teams."""
+    for job in plan_matrix([env_id], ["maddpg"], [0, 1]):
+        if job.kind == "test":
+            adversary, agent = team_rewards[job.attack.split(":")[0]]
+            teams = {"adversary": adversary - job.seed, "agent": agent - job.seed}
+            result = {"job": {}, "mean": sum(teams.values()), "team_means": teams}
+            grid.write_json(job.result_path(output), result)
+
+
+def test_competitive_scenarios_report_each_teams_own_worst_case(tmp_path):
+    # the attack that hurts the team sum most (learned) is not the one that hurts the adversary most (noise)
+    rewards = {
+        "clean": (-3.0, -8.0),
+        "noise": (-5.0, -11.0),
+        "uniform": (-4.5, -12.0),
+        "pgd-critic": (0.0, -37.0),
+        "pgd-action": (-3.5, -17.0),
+        "learned": (8.0, -47.0),
+        "chi-transfer": (6.0, -30.0),
+    }
+    _write_team_tests(tmp_path, "simple_push_v3", rewards)
+    summary = collect_matrix(tmp_path, ["simple_push_v3"], ["maddpg"], [0, 1])
+    row = summary["simple_push_v3"]["maddpg"]
+    assert row["worst_unseen"]["attack"] == "learned" and row["worst_unseen"]["mean"] == pytest.approx(-40.0)
+    assert row["cells"]["noise"]["teams"]["adversary"]["per_seed"] == [-5.0, -6.0]
+    assert row["cells"]["noise"]["teams"]["adversary"]["mean"] == pytest.approx(-5.5)
+    worst = row["team_worst_unseen"]
+    assert (worst["adversary"]["attack"], worst["adversary"]["mean"]) == ("noise", pytest.approx(-5.5))
+    assert (worst["agent"]["attack"], worst["agent"]["mean"]) == ("learned", pytest.approx(-47.5))
+    report = matrix_markdown({"deterministic": summary}, MatrixSettings(output=str(tmp_path), seeds=[0, 1]))
+    assert "## simple_push_v3: per team (mpe2 scale;" in report
+    adversary_line = next(line for line in report.splitlines() if line.startswith("| maddpg | adversary |"))
+    assert adversary_line.endswith("| -5.5 +- 6.4 (truncated normal) | +0.0 |")
+
+
+def test_cooperative_scenarios_have_no_team_tables(tmp_path):
+    _write_team_tests(tmp_path, "simple_spread_v3", dict.fromkeys(ATTACKS, (-3.0, -8.0)))
+    summary = collect_matrix(tmp_path, ["simple_spread_v3"], ["maddpg"], [0, 1])
+    assert "team_worst_unseen" not in summary["simple_spread_v3"]["maddpg"]
+    assert "teams" not in summary["simple_spread_v3"]["maddpg"]["cells"]["clean"]
+    report = matrix_markdown({"deterministic": summary}, MatrixSettings(output=str(tmp_path), seeds=[0, 1]))
+    assert "per team" not in report

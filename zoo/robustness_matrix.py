@@ -5,7 +5,9 @@ For each scenario, victim and seed: train the victim, train an ATLA-style learne
 the ball, PGD on its own critic and on its action change, the learned attacker, the chi* of its own
 run (RMARL victims) and the chi* of ANOTHER seed's paper-faithful RMARL run (transfer). Reported per
 victim: mean and 95% confidence interval over seeds on both reward scales, the worst case over the
-attacks it did not train against ("unseen"), and the clean cost against MADDPG.
+attacks it did not train against ("unseen"), and the clean cost against MADDPG. On competitive
+scenarios (keep-away, ...) the team sum, the paper's score, hides which team gains and which loses: each
+team's own reward, worst unseen attack and clean change against MADDPG's same team are tabled too.
 
 A victim is an algorithm, or ``algo:variant`` for a named option set of its YAML's ``variants``
 section (e.g. ``rmarl:alternating``). Victims train clean (RMARL with its own adversary).
@@ -31,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from sb3_rmarl.wrappers import COMPETITIVE_SCENARIOS
 from sb3_rmarl.zoo import grid
 from sb3_rmarl.zoo.config import HYPERPARAMS_DIR, algorithm_class, check_env_id, load_hyperparams
 from sb3_rmarl.zoo.paper_report import ci95_over_seeds, save_figure
@@ -255,18 +258,28 @@ def collect_matrix(
                         tests.append(result)
                 if not tests:
                     continue
-                means = np.asarray([test["mean"] for test in tests])
-                cell = {"seeds": len(tests), "per_seed": means.tolist(), "mean": float(means.mean())}
-                cell["ci95"] = ci95_over_seeds(means)
+                cell = {"seeds": len(tests), **_over_seeds([test["mean"] for test in tests])}
                 if tests[0].get("paper_mean") is not None:
-                    paper = np.asarray([test["paper_mean"] for test in tests])
-                    cell.update(paper_mean=float(paper.mean()), paper_ci95=ci95_over_seeds(paper))
+                    paper = _over_seeds([test["paper_mean"] for test in tests])
+                    cell.update(paper_mean=paper["mean"], paper_ci95=paper["ci95"])
+                if env_id in COMPETITIVE_SCENARIOS:  # the team sum hides which team gains and which loses
+                    teams = tests[0]["team_means"]
+                    cell["teams"] = {team: _over_seeds([test["team_means"][team] for test in tests]) for team in teams}
                 cells[attack] = cell
             unseen = [attack for attack in UNSEEN_ATTACKS if attack in cells]
             row: dict[str, Any] = {"cells": cells}
             if unseen and len(unseen) == len(UNSEEN_ATTACKS):
                 worst = min(unseen, key=lambda attack: cells[attack]["mean"])
                 row["worst_unseen"] = {"attack": worst, **cells[worst]}
+                if "teams" in cells["clean"]:
+                    # each team's own worst unseen attack (not necessarily the one that hurts the sum most)
+                    row["team_worst_unseen"] = {
+                        team: min(
+                            ({"attack": attack, **cells[attack]["teams"][team]} for attack in unseen),
+                            key=lambda cell: cell["mean"],
+                        )
+                        for team in cells["clean"]["teams"]
+                    }
             rows[victim] = row
         reference = rows.get("maddpg", {}).get("cells", {}).get("clean")
         for row in rows.values():
@@ -280,6 +293,12 @@ def collect_matrix(
                     row["outcome"] = verdict
         summary[env_id] = rows
     return summary
+
+
+def _over_seeds(values: list[float]) -> dict[str, Any]:
+    """Per-seed values, their mean and the 95% CI of the mean over seeds."""
+    per_seed = [float(value) for value in values]
+    return {"per_seed": per_seed, "mean": float(np.mean(per_seed)), "ci95": ci95_over_seeds(per_seed)}
 
 
 # the bar a robust configuration must clear (issue 10): more reward than MADDPG and than paper-RMARL
@@ -364,7 +383,33 @@ def _summary_markdown(summary: dict[str, Any], mode_text: str) -> list[str]:
                 marks = ["yes" if verdict[key] else "no" for key in (*OUTCOME_CRITERIA, "meets")]
                 lines.append(f"| {victim} | " + " | ".join(marks) + " |")
             lines.append("")
+        lines += _teams_markdown(env_id, rows, mode_text)
     return lines
+
+
+def _teams_markdown(env_id: str, rows: dict[str, Any], mode_text: str) -> list[str]:
+    """Competitive scenarios: each team's own reward per attack, its own worst unseen attack, and its
+    clean reward against MADDPG's same team (a difference: a team's reward may be near zero)."""
+    teamed = {victim: row for victim, row in rows.items() if "team_worst_unseen" in row}
+    if not teamed:
+        return []
+    header = ["victim", "team", *[ATTACK_LABELS[attack] for attack in ATTACKS], "worst unseen", "clean vs MADDPG"]
+    lines = [
+        f"## {env_id}: per team (mpe2 scale{mode_text}; the tables above score the sum of both teams)",
+        "",
+        "| " + " | ".join(header) + " |",
+        "|---" * len(header) + "|",
+    ]
+    maddpg_clean = rows.get("maddpg", {}).get("cells", {}).get("clean", {}).get("teams", {})
+    for victim, row in teamed.items():
+        for team, worst in row["team_worst_unseen"].items():
+            team_cells = [row["cells"].get(attack, {}).get("teams", {}).get(team) for attack in ATTACKS]
+            cells = [_format(cell, "mean", "ci95") for cell in team_cells]
+            clean = row["cells"]["clean"]["teams"][team]["mean"]
+            change = "-" if team not in maddpg_clean else f"{clean - maddpg_clean[team]['mean']:+.1f}"
+            worst_text = f"{_format(worst, 'mean', 'ci95')} ({ATTACK_LABELS[worst['attack']]})"
+            lines.append(f"| {victim} | {team} | " + " | ".join(cells) + f" | {worst_text} | {change} |")
+    return [*lines, ""]
 
 
 def _format(cell: dict[str, Any] | None, key: str, ci_key: str) -> str:
