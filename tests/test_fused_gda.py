@@ -125,6 +125,9 @@ REMEDIES = {
     "worst case, clean quarter": {"worst_case_steps": 2, "clean_observation_prob": 0.25},
     "stochastic (noise, random radius)": {"adversary_noise_std": 0.5, "random_radius": True},
     "noise, alternating": {"adversary_noise_std": 0.3, "gda_mode": "alternating"},
+    # the smoothness term's actor gradient comes from autograd, added to the fused step's before clipping
+    "smoothness": {"smoothness_coef": 0.5, "smoothness_steps": 2},
+    "smoothness, alternating, worst case": {"smoothness_coef": 2.0, "worst_case_steps": 2, "gda_mode": "alternating"},
 }
 
 
@@ -249,13 +252,19 @@ def test_unsupported_policies_fall_back_to_autograd():
     elu = RMARL("MlpPolicy", make_marl_env("simple_spread_v3"), seed=0, policy_kwargs={"activation_fn": "elu"})
     assert "activation other than ReLU or tanh" in fused_gda_unsupported(elu.policy)
     assert elu._fused_gda_step() is None
-    smooth = RMARL("MlpPolicy", make_marl_env("simple_spread_v3"), seed=0, smoothness_coef=0.5)
-    assert "smoothness_coef" in smooth._fused_unsupported() and smooth._fused_gda_step() is None
-    with pytest.raises(ValueError, match="does not support"):
-        RMARL("MlpPolicy", make_marl_env("simple_spread_v3"), smoothness_coef=0.5, gda_backend="fused")
+    with pytest.raises(ValueError, match="does not support this policy: the actor uses an activation"):
+        RMARL("MlpPolicy", make_marl_env("simple_spread_v3"), policy_kwargs=elu.policy_kwargs, gda_backend="fused")
     with pytest.raises(ValueError, match="Unknown gda_backend"):
         RMARL("MlpPolicy", make_marl_env("simple_spread_v3"), gda_backend="jit")
     assert RMARL("MlpPolicy", make_marl_env("simple_spread_v3"), gda_backend="autograd")._fused_gda_step() is None
+
+
+def test_a_model_built_with_the_fused_backend_loads(tmp_path):
+    """The backend check needs the policy, which a loaded model builds only after its constructor."""
+    model = RMARL("MlpPolicy", make_marl_env("simple_spread_v3"), seed=0, gda_backend="fused", smoothness_coef=0.5)
+    model.save(tmp_path / "model.zip")
+    loaded = RMARL.load(tmp_path / "model.zip")
+    assert loaded.gda_backend == "fused" and loaded._fused_gda_step() is not None
 
 
 def test_default_adam_is_foreach_and_updates_bitwise_like_the_per_tensor_loop():

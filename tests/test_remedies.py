@@ -251,25 +251,23 @@ ALL_OPTIONS = {
 
 # the options the population excludes, with the rest
 WORST_CASE_OPTIONS = {**ALL_OPTIONS, "adversary_population": 0, "worst_case_steps": 2}
-# without the smoothness term: the fused GDA step runs
-FUSED_OPTIONS = {key: value for key, value in ALL_OPTIONS.items() if key != "smoothness_coef"}
-FUSED_WORST_CASE_OPTIONS = {
-    "clean_observation_prob": 0.3,
-    "adversary_population": 0,
-    "worst_case_steps": 2,
-    "clean_rollouts_and_targets": True,
-}
+CLEAN_CRITIC_OPTIONS = {**WORST_CASE_OPTIONS, "clean_rollouts_and_targets": True}
 
 
 @pytest.mark.parametrize(
-    "options",
-    [ALL_OPTIONS, WORST_CASE_OPTIONS, FUSED_OPTIONS, FUSED_WORST_CASE_OPTIONS],
-    ids=["population", "worst_case", "population, fused", "worst_case, fused"],
+    ("options", "backend"),
+    [
+        (ALL_OPTIONS, "fused"),
+        (CLEAN_CRITIC_OPTIONS, "fused"),
+        (ALL_OPTIONS, "autograd"),
+        (WORST_CASE_OPTIONS, "autograd"),
+    ],
+    ids=["population", "worst_case, clean critic", "population, autograd", "worst_case, autograd"],
 )
-def test_a_run_with_every_option_resumes_bit_identically(tmp_path, options):
+def test_a_run_with_every_option_resumes_bit_identically(tmp_path, options, backend):
+    options = {**options, "gda_backend": backend}
     uninterrupted = make_model(**options)
-    fused = "smoothness_coef" not in options
-    assert (uninterrupted._fused_gda_step() is not None) == fused
+    assert (uninterrupted._fused_gda_step() is not None) == (backend == "fused")
     uninterrupted.learn(500)
     stopped = make_model(**options)
     stopped.learn(250)
@@ -303,7 +301,6 @@ def test_every_option_survives_save_and_load(tmp_path):
         ({"adversary_snapshot_interval": 0}, "adversary_snapshot_interval must be an integer >= 1"),
         ({"smoothness_coef": -0.1}, "smoothness_coef must be a number >= 0"),
         ({"smoothness_steps": 0}, "smoothness_steps must be an integer >= 1"),
-        ({"smoothness_coef": 0.1, "gda_backend": "fused"}, "gda_backend='fused' does not support"),
         ({"worst_case_steps": -1}, "worst_case_steps must be an integer >= 0"),
         ({"worst_case_steps": 5, "adversary_population": 3}, "adversary_population and worst_case_steps both"),
     ],

@@ -32,7 +32,8 @@ its clamp to ``[-1, 1]`` gates the adversary's gradient as autograd's clamp does
 
 Supported: ReLU or tanh actors and critics, the ``gumbel_softmax`` (soft or straight-through hard)
 and ``deterministic`` heads. :func:`fused_gda_unsupported` names what is not; RMARL then uses the
-autograd reference (as it does for the smoothness regulariser).
+autograd reference. The smoothness regulariser's actor gradient is autograd's, added by the caller
+(:meth:`RMARL._add_smoothness_gradient`) to the step's actor gradient before the clipping.
 """
 
 from __future__ import annotations

@@ -29,9 +29,10 @@ is a constructor argument of :class:`~sb3_rmarl.rmarl.RMARL` and a YAML variant 
 
 With ``adversary_noise_std`` (noise under the adversary's output, the authors' option) these make the
 "stochastic adversary". They act inside the updates (the policy's training mode), as that noise does;
-rollouts act on the current adversary's perturbation (clean with ``clean_rollouts_and_targets``). All but
-the smoothness term run the fused GDA step (:mod:`~sb3_rmarl.rmarl.fused_gda`), the adversary noise and the
-worst case's PGD included.
+rollouts act on the current adversary's perturbation (clean with ``clean_rollouts_and_targets``). All run
+the fused GDA step (:mod:`~sb3_rmarl.rmarl.fused_gda`), the adversary noise and the worst case's PGD included;
+the smoothness term's actor gradient (its PGD worst case once per update, the term at every GDA step) comes
+from autograd and is added to the fused step's.
 """
 
 from __future__ import annotations

@@ -170,13 +170,13 @@ class RMARL(MADDPG):
             gda_mode=gda_mode,
             gda_backend=gda_backend,
         )
-        if gda_backend == "fused" and self._fused_unsupported() is not None:
-            raise ValueError(f"gda_backend='fused' does not support this policy: {self._fused_unsupported()}")
 
-    def _fused_unsupported(self) -> str | None:
-        if self.robustness_options.smoothness_coef > 0:
-            return "smoothness_coef is set (the smoothness regulariser runs the autograd GDA step)"
-        return fused_gda_unsupported(self.policy)
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        # here, not in __init__: a loaded model builds its policy only now
+        unsupported = fused_gda_unsupported(self.policy)
+        if self.gda_backend == "fused" and unsupported is not None:
+            raise ValueError(f"gda_backend='fused' does not support this policy: {unsupported}")
 
     def _policy_extra_kwargs(self) -> dict[str, Any]:
         return dict(self.adversary_settings)
@@ -296,7 +296,7 @@ class RMARL(MADDPG):
 
     def _fused_gda_step(self) -> FusedGDAStep | None:
         """The fused GDA step for the current policy, or ``None`` where the autograd reference runs."""
-        if self.gda_backend == "autograd" or self._fused_unsupported() is not None:
+        if self.gda_backend == "autograd" or fused_gda_unsupported(self.policy) is not None:
             return None
         if self._fused_gda is None or self._fused_gda.policy is not self.policy:
             self._fused_gda = FusedGDAStep(self.policy, self.actor_regularization)
@@ -327,6 +327,7 @@ class RMARL(MADDPG):
         fused: FusedGDAStep,
         opponent: th.nn.Module | None = None,
         actor_direction: th.Tensor | None = None,
+        observations: th.Tensor | None = None,
         values: bool = True,
     ) -> tuple[th.Tensor | None, th.Tensor | None]:
         """One GDA step of ``gda_mode`` with :class:`FusedGDAStep` (prepared); actor losses and mean Q^i.
@@ -335,7 +336,9 @@ class RMARL(MADDPG):
         done on the step's one gradient buffer per module. With ``opponent`` or ``actor_direction`` the
         step alternates, as :meth:`_alternating_gda_step` does. Without ``values`` the step computes
         the same gradients but neither loss (``None, None``); what it checks for non-finite numbers
-        before the weights change is then the gradient norms instead of the losses.
+        before the weights change is then the gradient norms instead of the losses. ``observations``
+        (the minibatch's) are needed only with the smoothness term, whose actor gradient autograd adds
+        to the fused one.
         """
         simultaneous = self.gda_mode == "simultaneous" and opponent is None and actor_direction is None
         mean_q, _, actor_loss = fused.step(
@@ -346,6 +349,9 @@ class RMARL(MADDPG):
             fixed_direction=actor_direction,
             values=values,
         )
+        if self._smoothness_delta is not None:
+            smoothness = self._add_smoothness_gradient(observations)
+            actor_loss = None if actor_loss is None else actor_loss + smoothness
         if values:
             self._check_finite("GDA actor loss", actor_loss)
         actor_norms = clip_flat_grad_norm_per_agent(fused.actor_flat_grad, self.max_grad_norm)
@@ -361,6 +367,20 @@ class RMARL(MADDPG):
             self._check_finite("GDA adversary gradient norm", adversary_norms)
         self._fused_optimizer_step("adversary", fused.adversary_flat_grad)
         return actor_loss, mean_q
+
+    def _add_smoothness_gradient(self, observations: th.Tensor) -> th.Tensor:
+        """Add the weighted smoothness term's actor gradient to the fused step's (the actor's ``.grad``
+        are views of its buffer, so the per-agent clipping sees the sum); returns the term per agent.
+
+        The term is the same as in :meth:`_gda_actor_loss`; it draws no random numbers, so both paths
+        keep the same random stream.
+        """
+        penalty = smoothness_penalty(self.policy, observations, self._smoothness_delta)
+        weighted = self.robustness_options.smoothness_coef * penalty
+        parameters = list(self.actor.parameters())
+        for parameter, gradient in zip(parameters, th.autograd.grad(weighted.sum(), parameters)):
+            parameter.grad.add_(gradient)
+        return weighted.detach()
 
     def _policy_update(self, batch: MultiAgentReplayBufferSamples) -> dict[str, th.Tensor]:
         """Lines 11-15: ``gda_steps`` descent-ascent steps of actors and adversaries on one minibatch."""
@@ -383,7 +403,7 @@ class RMARL(MADDPG):
                     self.policy, batch.observations, context, options.worst_case_steps
                 )
         if fused is not None:
-            gda_step = functools.partial(self._fused_gda_iteration, fused, opponent, worst_case)
+            gda_step = functools.partial(self._fused_gda_iteration, fused, opponent, worst_case, batch.observations)
         elif opponent is not None or worst_case is not None:
             gda_step = functools.partial(
                 self._alternating_gda_step, batch, context, opponent=opponent, actor_direction=worst_case
