@@ -330,6 +330,8 @@ def test_every_option_has_a_yaml_variant():
         "random_radius": "random_radius",
         "league": "adversary_population",
         "smooth": "smoothness_coef",
+        "smooth_light": "smoothness_coef",
+        "smooth_strong": "smoothness_coef",
         "stochastic": "adversary_noise_std",
         "worst_case_half_clean": "worst_case_steps",
         "worst_case_quarter_clean": "worst_case_steps",

@@ -76,7 +76,16 @@ variants:
   stochastic:  # noise under the adversary and a random radius
     adversary_noise_std: 0.5
     random_radius: true
-  smooth:  # SA-PPO-style smoothness of the actors inside the ball (3 PGD steps per update)
+  # SA-PPO-style smoothness of the actors inside the ball (3 PGD steps per update). On trained simple_spread
+  # models the penalty's actor gradient is about 10x the -Q term's at weight 1 (benchmarks/smoothness_scale.py):
+  # 0.1 makes the two comparable, 0.01 a tenth; 1.0 (the first pilot) makes the actors ignore their input.
+  smooth:
+    smoothness_coef: 0.1
+    smoothness_steps: 3
+  smooth_light:
+    smoothness_coef: 0.01
+    smoothness_steps: 3
+  smooth_strong:
     smoothness_coef: 1.0
     smoothness_steps: 3
   # Madry-style: the actors face the per-sample worst case on their critics (5 PGD steps per update)
