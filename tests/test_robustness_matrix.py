@@ -152,10 +152,10 @@ def test_the_bar_needs_both_worst_cases_beaten_and_at_most_5pct_clean_cost(clean
     assert outcome_of(_row(-52.0, worst, clean_cost), {"maddpg": rows["maddpg"]}) is None  # no paper-RMARL yet
 
 
-def _write_team_tests(output, env_id, team_rewards):
-    """Fake test results of MADDPG seeds 0 and 1: ``team_rewards[attack] = (adversary, agent)`` on seed 0,
-    seed 1 one lower for both teams."""
-    for job in plan_matrix([env_id], ["maddpg"], [0, 1]):
+def _write_team_tests(output, env_id, team_rewards, victim="maddpg"):
+    """Fake test results of ``victim``'s seeds 0 and 1: ``team_rewards[attack] = (adversary, agent)`` on
+    seed 0, seed 1 one lower for both teams."""
+    for job in plan_matrix([env_id], [victim], [0, 1]):
         if job.kind == "test":
             adversary, agent = team_rewards[job.attack.split(":")[0]]
             teams = {"adversary": adversary - job.seed, "agent": agent - job.seed}
@@ -189,10 +189,43 @@ def test_competitive_scenarios_report_each_teams_own_worst_case(tmp_path):
     assert adversary_line.endswith("| -5.5 +- 6.4 (truncated normal) | +0.0 |")
 
 
+def test_competitive_scenarios_score_the_bar_per_team(tmp_path):
+    # the remedy's good agent keeps its clean reward and loses least under attack; its adversary agent
+    # plays worse clean, which fails the bar on the team sum
+    maddpg = {"clean": (-3.0, -8.0), "noise": (-5.0, -11.0), "uniform": (-4.5, -12.0), "pgd-critic": (0.0, -37.0)}
+    maddpg |= {"pgd-action": (-3.5, -17.0), "learned": (8.0, -47.0), "chi-transfer": (6.0, -30.0)}
+    paper_rmarl = {**maddpg, "clean": (-10.0, -15.0), "learned": (5.0, -50.0), "chi-own": (-3.0, -8.0)}
+    remedy = {**maddpg, "clean": (-4.0, -8.2), "learned": (-1.0, -43.0), "chi-own": (-4.0, -9.0)}
+    for victim, rewards in (("maddpg", maddpg), ("rmarl", paper_rmarl), ("rmarl:clean_mix", remedy)):
+        _write_team_tests(tmp_path, "simple_push_v3", rewards, victim)
+    summary = collect_matrix(tmp_path, ["simple_push_v3"], ["maddpg", "rmarl", "rmarl:clean_mix"], [0, 1])
+    row = summary["simple_push_v3"]["rmarl:clean_mix"]
+    assert row["clean_cost"] == pytest.approx(1.2 / 12.0) and not row["outcome"]["meets"]
+    assert row["team_clean_cost"]["agent"] == pytest.approx(0.2 / 8.5)
+    assert row["team_clean_cost"]["adversary"] == pytest.approx(1.0 / 3.5)
+    assert row["team_outcome"]["agent"] == {
+        "beats_maddpg_worst_unseen": True,  # -43.5 against -47.5
+        "beats_rmarl_worst_unseen": True,  # against -50.5
+        "clean_cost_at_most_5pct": True,
+        "meets": True,
+    }
+    # the adversary agent is hurt most by the same noise as MADDPG's (equal is not better), and plays worse clean
+    assert not row["team_outcome"]["adversary"]["beats_maddpg_worst_unseen"]
+    assert not row["team_outcome"]["adversary"]["clean_cost_at_most_5pct"]
+    assert not row["team_outcome"]["adversary"]["meets"]
+    assert "team_outcome" not in summary["simple_push_v3"]["maddpg"]
+    assert "team_outcome" not in summary["simple_push_v3"]["rmarl"]
+    report = matrix_markdown({"deterministic": summary}, MatrixSettings(output=str(tmp_path), seeds=[0, 1]))
+    assert "## simple_push_v3: the bar per team" in report
+    assert "| rmarl:clean_mix | agent | yes | yes | yes | +2.4% | yes |" in report
+    assert "| rmarl:clean_mix | adversary | no | no | no | +28.6% | no |" in report
+
+
 def test_cooperative_scenarios_have_no_team_tables(tmp_path):
     _write_team_tests(tmp_path, "simple_spread_v3", dict.fromkeys(ATTACKS, (-3.0, -8.0)))
     summary = collect_matrix(tmp_path, ["simple_spread_v3"], ["maddpg"], [0, 1])
     assert "team_worst_unseen" not in summary["simple_spread_v3"]["maddpg"]
+    assert "team_clean_cost" not in summary["simple_spread_v3"]["maddpg"]
     assert "teams" not in summary["simple_spread_v3"]["maddpg"]["cells"]["clean"]
     report = matrix_markdown({"deterministic": summary}, MatrixSettings(output=str(tmp_path), seeds=[0, 1]))
     assert "per team" not in report

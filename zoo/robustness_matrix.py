@@ -284,13 +284,20 @@ def collect_matrix(
         reference = rows.get("maddpg", {}).get("cells", {}).get("clean")
         for row in rows.values():
             if reference is not None and "clean" in row["cells"]:
-                # the share of MADDPG's clean reward lost (rewards are negative: lower is worse)
-                row["clean_cost"] = (reference["mean"] - row["cells"]["clean"]["mean"]) / abs(reference["mean"])
+                row["clean_cost"] = _clean_cost(row["cells"]["clean"]["mean"], reference["mean"])
+                if "teams" in reference and "teams" in row["cells"]["clean"]:
+                    row["team_clean_cost"] = {
+                        team: _clean_cost(cell["mean"], reference["teams"][team]["mean"])
+                        for team, cell in row["cells"]["clean"]["teams"].items()
+                    }
         for victim, row in rows.items():
             if victim not in ("maddpg", REFERENCE_RMARL):
                 verdict = outcome_of(row, rows)
                 if verdict is not None:
                     row["outcome"] = verdict
+                team_verdicts = team_outcomes_of(row, rows)
+                if team_verdicts:
+                    row["team_outcome"] = team_verdicts
         summary[env_id] = rows
     return summary
 
@@ -307,16 +314,36 @@ MAX_CLEAN_COST = 0.05
 OUTCOME_CRITERIA = ("beats_maddpg_worst_unseen", "beats_rmarl_worst_unseen", "clean_cost_at_most_5pct")
 
 
+def _clean_cost(clean: float, reference: float) -> float:
+    """The share of the reference's (MADDPG's) clean reward lost; rewards are negative: lower is worse."""
+    return (reference - clean) / abs(reference)
+
+
+def _verdict(worst: float, maddpg_worst: float, rmarl_worst: float, clean_cost: float) -> dict[str, bool]:
+    passed = (worst > maddpg_worst, worst > rmarl_worst, clean_cost <= MAX_CLEAN_COST)
+    verdict = dict(zip(OUTCOME_CRITERIA, passed))
+    return {**verdict, "meets": all(verdict.values())}
+
+
 def outcome_of(row: dict[str, Any], rows: dict[str, Any]) -> dict[str, Any] | None:
     """Whether a victim's row clears the bar, on the means over seeds; ``None`` while MADDPG's or
     paper-RMARL's worst case, or the row's own, is not measured yet."""
     references = [rows.get(name, {}).get("worst_unseen") for name in ("maddpg", REFERENCE_RMARL)]
     if row.get("worst_unseen") is None or row.get("clean_cost") is None or None in references:
         return None
-    worst = row["worst_unseen"]["mean"]
-    passed = (worst > references[0]["mean"], worst > references[1]["mean"], row["clean_cost"] <= MAX_CLEAN_COST)
-    verdict = dict(zip(OUTCOME_CRITERIA, passed))
-    return {**verdict, "meets": all(verdict.values())}
+    return _verdict(row["worst_unseen"]["mean"], references[0]["mean"], references[1]["mean"], row["clean_cost"])
+
+
+def team_outcomes_of(row: dict[str, Any], rows: dict[str, Any]) -> dict[str, dict[str, bool]]:
+    """Competitive scenarios: the bar per team, each team's own worst unseen attack against MADDPG's and
+    paper-RMARL's same team, its clean cost against MADDPG's same team; empty where anything is missing."""
+    references = [rows.get(name, {}).get("team_worst_unseen") for name in ("maddpg", REFERENCE_RMARL)]
+    if "team_worst_unseen" not in row or "team_clean_cost" not in row or None in references:
+        return {}
+    return {
+        team: _verdict(worst["mean"], references[0][team]["mean"], references[1][team]["mean"], row["team_clean_cost"][team])
+        for team, worst in row["team_worst_unseen"].items()
+    }
 
 
 # what a mode's section headers add (the deterministic tables keep the headers they had before the modes)
@@ -380,11 +407,31 @@ def _summary_markdown(summary: dict[str, Any], mode_text: str) -> list[str]:
                 "|---|---|---|---|---|",
             ]
             for victim, verdict in verdicts.items():
-                marks = ["yes" if verdict[key] else "no" for key in (*OUTCOME_CRITERIA, "meets")]
-                lines.append(f"| {victim} | " + " | ".join(marks) + " |")
+                lines.append(f"| {victim} | " + " | ".join(_marks(verdict)) + " |")
             lines.append("")
         lines += _teams_markdown(env_id, rows, mode_text)
+        team_verdicts = {victim: row["team_outcome"] for victim, row in rows.items() if "team_outcome" in row}
+        if team_verdicts:
+            lines += [
+                f"## {env_id}: the bar per team (each team's own worst unseen and clean reward against the same "
+                f"team of MADDPG and paper-RMARL; means over seeds{mode_text}). Both teams are the victim's "
+                "policies and both are attacked, so a team's reward also depends on how the other team plays.",
+                "",
+                "| victim | team | beats MADDPG's worst unseen | beats paper-RMARL's | clean cost <= 5% "
+                "| clean cost | meets the bar |",
+                "|---|---|---|---|---|---|---|",
+            ]
+            for victim, verdicts_by_team in team_verdicts.items():
+                for team, verdict in verdicts_by_team.items():
+                    marks = _marks(verdict)
+                    cost = rows[victim]["team_clean_cost"][team]
+                    lines.append(f"| {victim} | {team} | " + " | ".join(marks[:-1]) + f" | {cost:+.1%} | {marks[-1]} |")
+            lines.append("")
     return lines
+
+
+def _marks(verdict: dict[str, bool]) -> list[str]:
+    return ["yes" if verdict[key] else "no" for key in (*OUTCOME_CRITERIA, "meets")]
 
 
 def _teams_markdown(env_id: str, rows: dict[str, Any], mode_text: str) -> list[str]:
