@@ -93,9 +93,7 @@ def main() -> None:
             )
     RESULTS.mkdir(parents=True, exist_ok=True)
     meta = {"command": " ".join(sys.argv), "env": args.env, "batch_size": args.batch_size, "torch": th.__version__}
-    (RESULTS / f"{args.name}.json").write_text(
-        json.dumps({"meta": meta, "rows": rows}, indent=2, default=str)
-    )
+    (RESULTS / f"{args.name}.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=2, default=str))
     (RESULTS / f"{args.name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

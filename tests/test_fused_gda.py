@@ -128,6 +128,11 @@ REMEDIES = {
     # the smoothness term's actor gradient comes from autograd, added to the fused step's before clipping
     "smoothness": {"smoothness_coef": 0.5, "smoothness_steps": 2},
     "smoothness, alternating, worst case": {"smoothness_coef": 2.0, "worst_case_steps": 2, "gda_mode": "alternating"},
+    "smoothness, adversary candidate": {
+        "smoothness_coef": 0.5,
+        "smoothness_steps": 2,
+        "smoothness_adversary_candidate": True,
+    },
 }
 
 

@@ -1,5 +1,7 @@
 """RMARL's options against co-adaptation to its own adversary (sb3_rmarl.rmarl.remedies)."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch as th
@@ -10,6 +12,7 @@ from sb3_rmarl.rmarl import rmarl as rmarl_module
 from sb3_rmarl.rmarl.fused_gda import FusedGDAStep
 from sb3_rmarl.rmarl.remedies import (
     AdversaryPopulation,
+    RobustnessOptions,
     critic_worst_case_direction,
     smoothness_delta,
     smoothness_penalty,
@@ -133,6 +136,51 @@ def test_smoothness_worst_case_stays_in_the_ball_and_beats_a_random_one():
         )
     assert bool((worst > random).all())
     assert all(p.grad is None for p in model.actor.parameters())  # finding it touched no gradient
+
+
+def test_a_candidate_worst_case_is_kept_where_it_changes_the_action_more():
+    model = make_model("simple_speaker_listener_v4")
+    policy, obs = model.policy, observations(model, 512)
+    # a stronger search on the even samples, no shift at all on the odd ones: a mix of winners
+    candidate = smoothness_delta(policy, obs, 1.0, steps=5)
+    candidate[1::2] = 0
+    th.manual_seed(2)
+    searched = smoothness_delta(policy, obs, 1.0, steps=1)
+    th.manual_seed(2)
+    combined = smoothness_delta(policy, obs, 1.0, steps=1, candidate=candidate)
+
+    def change(delta):  # [batch, n_agents]
+        with th.no_grad():
+            reference = policy.action_probabilities(policy.actor_output(obs))
+            return (policy.action_probabilities(policy.actor_output(obs + delta)) - reference).pow(2).sum(dim=-1)
+
+    assert th.equal(change(combined), th.maximum(change(searched), change(candidate)))
+    from_candidate = change(candidate) > change(searched)
+    assert 0 < int(from_candidate.sum()) < from_candidate.numel() and not bool(from_candidate[1::2].any())
+    assert th.equal(combined[from_candidate], candidate[from_candidate])
+    assert th.equal(combined[~from_candidate], searched[~from_candidate])
+
+
+@pytest.mark.parametrize("with_candidate", [True, False], ids=["adversary candidate", "search only"])
+def test_the_adversary_perturbation_is_the_smoothness_candidate(monkeypatch, with_candidate):
+    model = make_model(smoothness_coef=0.1, smoothness_adversary_candidate=with_candidate, clean_observation_prob=0.5)
+    candidates = []
+
+    def recording_delta(policy, obs, radius, steps, candidate=None):
+        # called once per update, before its GDA steps: the adversary is the one the update starts from
+        with th.no_grad():
+            rho = policy.perturb_along(obs, th.tanh(policy.adversary(obs.transpose(0, 1)).transpose(0, 1)))
+        candidates.append((candidate, rho - obs))
+        return smoothness_delta(policy, obs, radius, steps, candidate)
+
+    monkeypatch.setattr(rmarl_module, "smoothness_delta", recording_delta)
+    model.learn(150)  # two updates after learning_starts
+    assert len(candidates) == 2
+    for candidate, adversary_shift in candidates:
+        if with_candidate:  # the adversary's own perturbation, none of the training options (clean samples)
+            assert th.equal(candidate, adversary_shift) and bool((candidate != 0).any(dim=-1).all())
+        else:
+            assert candidate is None
 
 
 def test_the_smoothness_term_trains_the_actors_only():
@@ -302,6 +350,8 @@ def test_every_option_survives_save_and_load(tmp_path):
         ({"smoothness_coef": -0.1}, "smoothness_coef must be a number >= 0"),
         ({"smoothness_steps": 0}, "smoothness_steps must be an integer >= 1"),
         ({"worst_case_steps": -1}, "worst_case_steps must be an integer >= 0"),
+        ({"smoothness_coef": 0.1, "smoothness_adversary_candidate": 1}, "smoothness_adversary_candidate must be"),
+        ({"smoothness_adversary_candidate": True}, "smoothness_adversary_candidate needs the smoothness term"),
         ({"worst_case_steps": 5, "adversary_population": 3}, "adversary_population and worst_case_steps both"),
     ],
 )
@@ -325,6 +375,9 @@ def test_the_recommended_configuration_is_one_named_option_set_in_python_and_yam
 def test_every_option_has_a_yaml_variant():
     from sb3_rmarl.zoo.config import load_hyperparams
 
+    # the variant's options against co-adaptation (an option may need another, e.g. the smoothness weight)
+    robustness_keys = {field.name for field in dataclasses.fields(RobustnessOptions)}
+
     variants = {
         "clean_mix": "clean_observation_prob",
         "random_radius": "random_radius",
@@ -332,6 +385,8 @@ def test_every_option_has_a_yaml_variant():
         "smooth": "smoothness_coef",
         "smooth_light": "smoothness_coef",
         "smooth_strong": "smoothness_coef",
+        "smooth_consistent": "smoothness_adversary_candidate",
+        "smooth_clean": "smoothness_coef",
         "stochastic": "adversary_noise_std",
         "worst_case_half_clean": "worst_case_steps",
         "worst_case_quarter_clean": "worst_case_steps",
@@ -342,7 +397,7 @@ def test_every_option_has_a_yaml_variant():
     for variant, option in variants.items():
         hyperparams = load_hyperparams("rmarl", "simple_spread_v3", variant=variant)
         assert hyperparams[option] not in (None, 0, 0.0, False), variant
-        make_model(**{key: value for key, value in hyperparams.items() if key == option})
+        make_model(**{key: value for key, value in hyperparams.items() if key in robustness_keys | {option}})
     assert np.isclose(load_hyperparams("rmarl", "simple_spread_v3")["perturbation_radius"], 1.0)
     half = load_hyperparams("rmarl", "simple_spread_v3", variant="worst_case_half_radius")
     assert (

@@ -341,7 +341,9 @@ def team_outcomes_of(row: dict[str, Any], rows: dict[str, Any]) -> dict[str, dic
     if "team_worst_unseen" not in row or "team_clean_cost" not in row or None in references:
         return {}
     return {
-        team: _verdict(worst["mean"], references[0][team]["mean"], references[1][team]["mean"], row["team_clean_cost"][team])
+        team: _verdict(
+            worst["mean"], references[0][team]["mean"], references[1][team]["mean"], row["team_clean_cost"][team]
+        )
         for team, worst in row["team_worst_unseen"].items()
     }
 

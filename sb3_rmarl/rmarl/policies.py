@@ -80,8 +80,14 @@ class RMARLPolicy(MADDPGPolicy):
 
         :param network: another adversary module to use (a population snapshot) instead of ``P``.
         """
+        return self.training_direction(self.adversary_direction(obs, target, network))
+
+    def adversary_direction(
+        self, obs: th.Tensor, target: bool = False, network: th.nn.Module | None = None
+    ) -> th.Tensor:
+        """``tanh(P(o))`` alone, without the training options (no random numbers drawn)."""
         adversary = network if network is not None else (self.adversary_target if target else self.adversary)
-        return self.training_direction(th.tanh(adversary(obs.transpose(0, 1)).transpose(0, 1)))
+        return th.tanh(adversary(obs.transpose(0, 1)).transpose(0, 1))
 
     def training_direction(self, direction: th.Tensor) -> th.Tensor:
         """``direction`` with the training options applied (noise, clean samples, random radius) in

@@ -15,7 +15,11 @@ is a constructor argument of :class:`~sb3_rmarl.rmarl.RMARL` and a YAML variant 
   training against the actors.
 - ``smoothness_coef``: an SA-PPO-style regulariser: the squared change of the actor's (noise-free)
   action distribution between ``o`` and ``o + delta``, ``delta`` the worst case in the ball found by
-  ``smoothness_steps`` PGD steps once per update, added to every GDA step's actor loss.
+  ``smoothness_steps`` PGD steps once per update, added to every GDA step's actor loss. With
+  ``smoothness_adversary_candidate`` the adversary network's own perturbation is a candidate worst case
+  too (per sample and agent, the larger change of the two): the actors train on ``rho(o)``, and without
+  it they can be flat around ``o`` where the PGD search looks and still decode the perturbation
+  (measured: README, "smoothness").
 - ``worst_case_steps``: the actors train against the per-sample worst case in the ball, found by this
   many PGD steps on their own critics once per update (Madry-style adversarial training), instead of
   against the adversary network: a fresh worst case per sample and update leaves no fixed pattern to
@@ -69,6 +73,7 @@ class RobustnessOptions:
     smoothness_steps: int = 3
     worst_case_steps: int = 0
     clean_rollouts_and_targets: bool = False
+    smoothness_adversary_candidate: bool = False
 
     def __post_init__(self) -> None:
         probability = self.clean_observation_prob
@@ -80,6 +85,12 @@ class RobustnessOptions:
             raise ValueError(
                 f"clean_rollouts_and_targets must be True or False, got {self.clean_rollouts_and_targets!r}"
             )
+        if not isinstance(self.smoothness_adversary_candidate, bool):
+            raise ValueError(
+                f"smoothness_adversary_candidate must be True or False, got {self.smoothness_adversary_candidate!r}"
+            )
+        if self.smoothness_adversary_candidate and not self.smoothness_coef > 0:
+            raise ValueError("smoothness_adversary_candidate needs the smoothness term: set smoothness_coef > 0")
         for name in ("adversary_population", "adversary_snapshot_interval", "smoothness_steps", "worst_case_steps"):
             value = getattr(self, name)
             minimum = 0 if name in ("adversary_population", "worst_case_steps") else 1
@@ -153,10 +164,14 @@ class AdversaryPopulation(nn.Module):
         return None if choice == int(self.filled) else self.snapshots[choice]
 
 
-def smoothness_delta(policy: Any, obs: th.Tensor, radius: float, steps: int) -> th.Tensor:
+def smoothness_delta(
+    policy: Any, obs: th.Tensor, radius: float, steps: int, candidate: th.Tensor | None = None
+) -> th.Tensor:
     """The worst-case ``delta`` (l_inf ball of ``radius``, padding untouched) for the actor's smoothness:
     ``steps`` signed-gradient ascent steps (step ``2.5 * radius / steps``) on the squared change of the
-    action distribution, from a uniform random start. Computed without touching any gradient."""
+    action distribution, from a uniform random start. With ``candidate`` (a ``delta`` in the ball, e.g.
+    the adversary's perturbation), each sample and agent keeps whichever of the two changes its action
+    distribution more. Computed without touching any gradient."""
     mask = policy.actor.input_mask.transpose(0, 1)
     with th.no_grad():
         reference = policy.action_probabilities(policy.actor_output(obs))
@@ -169,6 +184,13 @@ def smoothness_delta(policy: Any, obs: th.Tensor, radius: float, steps: int) -> 
         (gradient,) = th.autograd.grad(change.pow(2).sum(), delta)
         with th.no_grad():
             delta = ((delta + step_size * gradient.sign()).clamp(-radius, radius) * mask).detach()
+    if candidate is not None:
+        with th.no_grad():
+            change = [
+                (policy.action_probabilities(policy.actor_output(obs + shift)) - reference).pow(2).sum(dim=-1)
+                for shift in (delta, candidate)
+            ]
+            delta = th.where((change[1] > change[0]).unsqueeze(-1), candidate, delta)
     return delta
 
 

@@ -87,6 +87,8 @@ class RMARL(MADDPG):
     :param smoothness_coef: weight of the SA-PPO-style smoothness term (the squared change of the
         action distribution between ``o`` and a PGD worst case in the ball) in the actor loss;
     :param smoothness_steps: PGD steps of that worst case (once per update);
+    :param smoothness_adversary_candidate: the adversary network's perturbation of the minibatch is a
+        candidate worst case of the smoothness term too (the larger change per sample and agent);
     :param worst_case_steps: when > 0, the actors train against the per-sample worst case in the
         ball (this many PGD steps on their critics, once per update) instead of the adversary
         network, which goes on training against them (Madry-style adversarial training).
@@ -118,6 +120,7 @@ class RMARL(MADDPG):
         smoothness_steps: int = 3,
         worst_case_steps: int = 0,
         clean_rollouts_and_targets: bool = False,
+        smoothness_adversary_candidate: bool = False,
         **kwargs: Any,
     ):
         self.robustness_options = RobustnessOptions(
@@ -129,6 +132,7 @@ class RMARL(MADDPG):
             smoothness_steps,
             worst_case_steps,
             clean_rollouts_and_targets,
+            smoothness_adversary_candidate,
         )
         if isinstance(perturbation_radius, bool) or not isinstance(perturbation_radius, (int, float)):
             raise ValueError(f"perturbation_radius must be a number >= 0, got {perturbation_radius!r}")
@@ -387,8 +391,17 @@ class RMARL(MADDPG):
         options, population = self.robustness_options, self.policy.adversary_population
         opponent = population.draw() if population is not None else None
         if options.smoothness_coef > 0:  # the worst case of this minibatch, for the whole GDA loop
+            candidate = None
+            if options.smoothness_adversary_candidate:  # the adversary's own rho(o) - o (no training options)
+                with th.no_grad():
+                    candidate = (
+                        self.policy.perturb_along(
+                            batch.observations, self.policy.adversary_direction(batch.observations)
+                        )
+                        - batch.observations
+                    )
             self._smoothness_delta = smoothness_delta(
-                self.policy, batch.observations, self.perturbation_radius, options.smoothness_steps
+                self.policy, batch.observations, self.perturbation_radius, options.smoothness_steps, candidate
             )
         context = self._gda_context(batch)
         fused = self._fused_gda_step()

@@ -88,6 +88,17 @@ variants:
   smooth_strong:
     smoothness_coef: 1.0
     smoothness_steps: 3
+  # smooth's actors were flat around o (where the PGD search starts) and decoded rho(o) all the same
+  # (README, "smoothness"): these two close that gap in two ways
+  smooth_consistent:  # the adversary's own perturbation is a candidate worst case of the term too
+    smoothness_coef: 0.1
+    smoothness_steps: 3
+    smoothness_adversary_candidate: true
+  smooth_clean:  # SA-PPO / SA-DDPG's recipe: the actors train on clean observations, with the term
+    clean_observation_prob: 1.0
+    clean_rollouts_and_targets: true
+    smoothness_coef: 0.1
+    smoothness_steps: 3
   # Madry-style: the actors face the per-sample worst case on their critics (5 PGD steps per update)
   # on the perturbed half (or three quarters) of the samples, not the adversary network's pattern
   worst_case_half_clean:
