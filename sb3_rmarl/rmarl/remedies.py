@@ -19,7 +19,7 @@ is a constructor argument of :class:`~sb3_rmarl.rmarl.RMARL` and a YAML variant 
   ``smoothness_adversary_candidate`` the adversary network's own perturbation is a candidate worst case
   too (per sample and agent, the larger change of the two): the actors train on ``rho(o)``, and without
   it they can be flat around ``o`` where the PGD search looks and still decode the perturbation
-  (measured: README, "smoothness").
+  (measured: README, "The smoothness regulariser").
 - ``worst_case_steps``: the actors train against the per-sample worst case in the ball, found by this
   many PGD steps on their own critics once per update (Madry-style adversarial training), instead of
   against the adversary network: a fresh worst case per sample and update leaves no fixed pattern to

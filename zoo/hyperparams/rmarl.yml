@@ -77,7 +77,7 @@ variants:
     adversary_noise_std: 0.5
     random_radius: true
   # SA-PPO-style smoothness of the actors inside the ball (3 PGD steps per update). On trained simple_spread
-  # models the penalty's actor gradient is about 10x the -Q term's at weight 1 (benchmarks/smoothness_scale.py):
+  # models the penalty's actor gradient is 8-12x the -Q term's at weight 1 (benchmarks/smoothness_scale.py):
   # 0.1 makes the two comparable, 0.01 a tenth; 1.0 (the first pilot) makes the actors ignore their input.
   smooth:
     smoothness_coef: 0.1
@@ -89,7 +89,7 @@ variants:
     smoothness_coef: 1.0
     smoothness_steps: 3
   # smooth's actors were flat around o (where the PGD search starts) and decoded rho(o) all the same
-  # (README, "smoothness"): these two close that gap in two ways
+  # (README, "The smoothness regulariser"): these two close that gap in two ways
   smooth_consistent:  # the adversary's own perturbation is a candidate worst case of the term too
     smoothness_coef: 0.1
     smoothness_steps: 3
