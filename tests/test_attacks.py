@@ -238,6 +238,7 @@ def test_eval_callback_evaluates_under_an_attack(tmp_path):
     assert np.load(tmp_path / "evaluations.npz")["results"].shape == (2, 2)
 
 
+@pytest.mark.slow
 def test_learned_attacker_beats_random_noise_against_a_frozen_victim(victim):
     victim_state = {key: value.clone() for key, value in victim.policy.state_dict().items()}
     attacker = train_learned_attacker(

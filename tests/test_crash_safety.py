@@ -29,6 +29,7 @@ while True:
 """
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not hasattr(signal, "SIGKILL"), reason="needs POSIX signals")
 def test_sigkill_while_saving_never_leaves_a_broken_checkpoint(tmp_path):
     path = tmp_path / "model.zip"

@@ -10,14 +10,12 @@ import copy
 import numpy as np
 import pytest
 import torch as th
+from numerics import ROUNDING, assert_same_gradients, use_sgd
 
 from sb3_rmarl import RMARL
 from sb3_rmarl.common.batched import clip_flat_grad_norm_per_agent, clip_grad_norm_per_agent
 from sb3_rmarl.rmarl.fused_gda import FusedGDAStep, fused_gda_unsupported
 from sb3_rmarl.wrappers import make_marl_env
-
-# float32 rounding of differently ordered sums, far below any gradient's scale
-TOLERANCE = {"rtol": 1e-4, "atol": 1e-7}
 
 CONFIGS = {
     "spread, gumbel soft": ("simple_spread_v3", True, {}),
@@ -74,13 +72,13 @@ def test_one_simultaneous_step_equals_autograd(config):
     fused_q, fused_regularizer, fused_loss = fused.step(actor_grads=True, adversary_grads=True, regularize=True)
     got = _grads({"actor": model.actor, "adversary": model.adversary})
 
-    th.testing.assert_close(fused_q, mean_q, **TOLERANCE)
-    th.testing.assert_close(fused_regularizer, regularizer, **TOLERANCE)
-    th.testing.assert_close(fused_loss, -mean_q + model.actor_regularization * regularizer, **TOLERANCE)
+    th.testing.assert_close(fused_q, mean_q, **ROUNDING)
+    th.testing.assert_close(fused_regularizer, regularizer, **ROUNDING)
+    th.testing.assert_close(fused_loss, -mean_q + model.actor_regularization * regularizer, **ROUNDING)
     assert expected.keys() == got.keys()
     for name in expected:
         assert expected[name].abs().max() > 0, name  # a real gradient, not a vacuous comparison
-        th.testing.assert_close(got[name], expected[name], **TOLERANCE, msg=name)
+        th.testing.assert_close(got[name], expected[name], **ROUNDING, msg=name)
 
 
 def test_alternating_half_steps_equal_autograd():
@@ -99,9 +97,9 @@ def test_alternating_half_steps_equal_autograd():
     expected_actor = _grads({"actor": model.actor})
     th.manual_seed(1)
     fused_q, _, _ = fused.step(actor_grads=True, adversary_grads=False, regularize=True)
-    th.testing.assert_close(fused_q, mean_q.detach(), **TOLERANCE)
+    th.testing.assert_close(fused_q, mean_q.detach(), **ROUNDING)
     for name, grad in _grads({"actor": model.actor}).items():
-        th.testing.assert_close(grad, expected_actor[name], **TOLERANCE, msg=name)
+        th.testing.assert_close(grad, expected_actor[name], **ROUNDING, msg=name)
 
     th.manual_seed(2)
     model.actor.optimizer.zero_grad(set_to_none=True)
@@ -111,10 +109,10 @@ def test_alternating_half_steps_equal_autograd():
     expected_adversary = _grads({"adversary": model.adversary})
     th.manual_seed(2)
     fused_q, fused_regularizer, _ = fused.step(actor_grads=False, adversary_grads=True, regularize=False)
-    th.testing.assert_close(fused_q, adversary_q.detach(), **TOLERANCE)
+    th.testing.assert_close(fused_q, adversary_q.detach(), **ROUNDING)
     assert th.equal(fused_regularizer, th.zeros_like(fused_regularizer))
     for name, grad in _grads({"adversary": model.adversary}).items():
-        th.testing.assert_close(grad, expected_adversary[name], **TOLERANCE, msg=name)
+        th.testing.assert_close(grad, expected_adversary[name], **ROUNDING, msg=name)
 
 
 # the options against co-adaptation that the fused step runs (population snapshots every update)
@@ -155,11 +153,11 @@ def test_a_clean_and_random_radius_step_equals_autograd(noise_std):
     assert 0.25 < float((scale == 0).float().mean()) < 0.55 and 0 < float(scale.max()) < 1  # both options drawn
     if noise_std is not None:  # the noise's clamp is active on some entries and gates their gradient
         assert 0 < float(fused.noise_pass.float().mean()) < 1
-    th.testing.assert_close(fused_q, mean_q, **TOLERANCE)
-    th.testing.assert_close(fused_regularizer, regularizer, **TOLERANCE)
+    th.testing.assert_close(fused_q, mean_q, **ROUNDING)
+    th.testing.assert_close(fused_regularizer, regularizer, **ROUNDING)
     for name, grad in _grads({"actor": model.actor, "adversary": model.adversary}).items():
         assert expected[name].abs().max() > 0, name
-        th.testing.assert_close(grad, expected[name], **TOLERANCE, msg=name)
+        th.testing.assert_close(grad, expected[name], **ROUNDING, msg=name)
 
 
 @pytest.mark.parametrize("against", ["opponent", "fixed direction"])
@@ -188,9 +186,9 @@ def test_an_actor_half_step_against_a_snapshot_or_a_fixed_direction_equals_autog
     fused_q, _, _ = fused.step(
         actor_grads=True, adversary_grads=False, regularize=True, opponent=opponent, fixed_direction=direction
     )
-    th.testing.assert_close(fused_q, mean_q.detach(), **TOLERANCE)
+    th.testing.assert_close(fused_q, mean_q.detach(), **ROUNDING)
     for name, grad in _grads({"actor": model.actor}).items():
-        th.testing.assert_close(grad, expected[name], **TOLERANCE, msg=name)
+        th.testing.assert_close(grad, expected[name], **ROUNDING, msg=name)
     with pytest.raises(ValueError, match="adversary gradients need the adversary's own perturbation"):
         fused.step(
             actor_grads=True, adversary_grads=True, regularize=True, opponent=opponent, fixed_direction=direction
@@ -227,9 +225,14 @@ UPDATE_SETTINGS = {"simultaneous": {}, "alternating": {"gda_mode": "alternating"
 
 @pytest.mark.parametrize("settings", list(UPDATE_SETTINGS))
 def test_whole_updates_equal_autograd(settings):
-    """Two models, same seed and buffer: four full updates (critic, 4 GDA steps, targets) agree; under
-    the population, its snapshots and draws stay in step too."""
-    models = {}
+    """Two models, same seed and buffer: four full updates (critic, 4 GDA steps, targets) compute the same
+    gradients at every step; under the population, its snapshots and draws stay in step too.
+
+    Every module steps with SGD and the gradients of each step are compared (tests/numerics.py: after Adam,
+    the weights are not determined by the maths); Adam on the fused step's buffers is FlatAdam, bitwise
+    torch's Adam (tests/test_flat_adam.py).
+    """
+    models, optimizers = {}, {}
     for backend in ("autograd", "fused"):
         model = RMARL(
             "MlpPolicy",
@@ -243,14 +246,17 @@ def test_whole_updates_equal_autograd(settings):
         )
         assert (model._fused_gda_step() is not None) == (backend == "fused")
         model.learn(400)  # collection only (learning_starts not reached): identical buffers
+        optimizers[backend] = use_sgd(model)
         th.manual_seed(11)
         np.random.seed(11)
         model.train(4, 128)
         models[backend] = model
+    assert [len(optimizers["autograd"][name].recorded) for name in ("critic", "actor", "adversary")] == [4, 16, 16]
+    assert_same_gradients(optimizers["autograd"], optimizers["fused"], batch_size=128)
     reference, fused = models["autograd"].policy.state_dict(), models["fused"].policy.state_dict()
     assert reference.keys() == fused.keys()
-    for name in reference:
-        th.testing.assert_close(fused[name], reference[name], rtol=1e-4, atol=1e-6, msg=name)
+    for name in reference:  # snapshots and counters included
+        th.testing.assert_close(fused[name], reference[name], **ROUNDING, msg=name)
 
 
 def test_unsupported_policies_fall_back_to_autograd():

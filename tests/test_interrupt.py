@@ -99,6 +99,7 @@ def assert_same_outputs(expected, actual):
             assert a.files == b.files and all(np.array_equal(a[key], b[key]) for key in a.files), name
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("signum", "status"), [(signal.SIGTERM, 143), (signal.SIGINT, 130)], ids=["SIGTERM", "SIGINT"])
 def test_a_signal_saves_the_run_state_and_resume_finishes_the_same_run(uninterrupted, tmp_path, signum, status):
     process = start(tmp_path)
@@ -119,6 +120,7 @@ def test_a_signal_saves_the_run_state_and_resume_finishes_the_same_run(uninterru
     assert_same_outputs(uninterrupted, exp_dir)
 
 
+@pytest.mark.slow
 def test_a_killed_run_resumes_from_its_last_periodic_run_state(uninterrupted, tmp_path):
     process = start(tmp_path, "--save-freq", "1000")
     wait_for_line(process, "Eval num_timesteps=1500")  # the run state of step 1000 is on disk

@@ -132,6 +132,7 @@ def test_callbacks_progress_bar_and_per_agent_logging(tmp_path, fast_kwargs):
             assert f"{key}/{name}" in header
 
 
+@pytest.mark.slow
 def test_short_training_beats_random_policy():
     """The learning signal: 20k steps of MADDPG clearly beat uniform random actions."""
     env = make_marl_env("simple_spread_v3", seed=0)

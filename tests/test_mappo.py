@@ -313,6 +313,7 @@ def test_same_seed_gives_identical_training():
         assert th.equal(a, b), name
 
 
+@pytest.mark.slow
 def test_short_training_beats_random_policy():
     """The learning signal on simple_spread: a short MAPPO run clearly beats uniform random actions."""
     env = make_marl_env("simple_spread_v3", n_envs=8, seed=0, continuous_actions=False)

@@ -81,6 +81,7 @@ def test_pooled_statistics_equal_those_of_the_concatenated_episodes():
     assert pooled["std"] == pytest.approx(everything.std(), abs=1e-10)
 
 
+@pytest.mark.slow
 def test_reproduce_writes_tables_figure_and_json_then_redoes_nothing(tmp_path):
     yaml_dir, output = tiny_yaml_dir(tmp_path / "yaml"), tmp_path / "grid"
     command = reproduce_command(yaml_dir, output, "--algos", "rmarl", "maddpg", "mappo")
@@ -114,6 +115,7 @@ def test_reproduce_writes_tables_figure_and_json_then_redoes_nothing(tmp_path):
     assert result_files(output) == before
 
 
+@pytest.mark.slow
 def test_a_rerun_with_other_settings_is_refused(tmp_path):
     yaml_dir, output = tiny_yaml_dir(tmp_path / "yaml"), tmp_path / "grid"
     assert run(reproduce_command(yaml_dir, output, "--algos", "rmarl")).returncode == 0
@@ -166,6 +168,7 @@ def trained_weights(output: Path, run_name: str) -> dict:
     return model.policy.state_dict()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("stop_signal", [signal.SIGTERM, signal.SIGINT])
 def test_a_signal_stops_the_grid_cleanly_and_the_rerun_redoes_nothing(tmp_path, stop_signal, uninterrupted_grid):
     yaml_dir, output = tiny_yaml_dir(tmp_path / "yaml", steps=1500), tmp_path / "grid"
@@ -210,6 +213,7 @@ def test_a_signal_stops_the_grid_cleanly_and_the_rerun_redoes_nothing(tmp_path, 
     assert not list(output.glob("runs/*/*/run_state"))  # finished runs drop their run state
 
 
+@pytest.mark.slow
 def test_ray_backend_runs_the_same_grid_on_a_local_ray_instance(tmp_path):
     pytest.importorskip("ray")
     yaml_dir, output = tiny_yaml_dir(tmp_path / "yaml"), tmp_path / "grid"

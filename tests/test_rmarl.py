@@ -1,10 +1,9 @@
 """RMARL: descent-ascent signs, the ball, d = 0 equals MADDPG, chi* export, save/load and resume, learning."""
 
-import copy
-
 import numpy as np
 import pytest
 import torch as th
+from numerics import ROUNDING, assert_same_gradients, use_sgd
 
 from sb3_rmarl import MADDPG, RMARL, load_adversary
 from sb3_rmarl.common.evaluation import evaluate_team
@@ -31,27 +30,61 @@ def trained():
     return _rmarl(1_500)
 
 
-def test_one_adversary_step_lowers_q_and_one_actor_step_raises_it(trained):
-    model = trained
+def _sgd_step_changes(model, player, objective, lr):
+    """One SGD step of ``player`` through ``model._optimizer_step`` (per-agent clipping included) on
+    ``objective(batch, mean_q, regularizer).sum()``: each agent's change of its objective, and the first-order
+    prediction ``-lr * <d objective^i / d theta^i, clipped gradient^i>`` (agent i's weights move only its own)."""
     batch = model.replay_buffer.sample(512)
-    before = _mean_q(model, batch)
-    actor_state = {k: v.clone() for k, v in model.actor.state_dict().items()}
-
-    model.actor.requires_grad_(False)
-    th.manual_seed(0)
+    batch = type(batch)(*(tensor.double() for tensor in batch))
     context = model._gda_context(batch)
-    model._optimizer_step(model.adversary, model._gda_forward(batch, context, regularize=False)[0].sum())
-    model.actor.requires_grad_(True)
-    after_adversary = _mean_q(model, batch)
-    assert (after_adversary < before).all(), (before, after_adversary)
-    assert all(th.equal(v, actor_state[k]) for k, v in model.actor.state_dict().items())  # actor untouched
+    module, other = getattr(model, player), model.adversary if player == "actor" else model.actor
 
-    model.adversary.requires_grad_(False)
-    th.manual_seed(0)
-    mean_q, regularizer = model._gda_forward(batch, context)
-    model._optimizer_step(model.actor, (-mean_q + model.actor_regularization * regularizer).sum())
-    model.adversary.requires_grad_(True)
-    assert (_mean_q(model, batch) > after_adversary).all()
+    def evaluate():
+        th.manual_seed(0)  # the same Gumbel noise at every evaluation
+        return objective(batch, *model._gda_forward(batch, context))
+
+    with th.no_grad():
+        before = evaluate()
+    other.requires_grad_(False)
+    values = evaluate()
+    parameters = list(module.parameters())
+    gradients = [th.autograd.grad(values[i], parameters, retain_graph=True) for i in range(len(values))]
+    model._optimizer_step(module, values.sum())
+    other.requires_grad_(True)
+    with th.no_grad():
+        change = evaluate() - before
+    predicted = th.stack(
+        [-lr * sum((g[i] * p.grad[i]).sum() for g, p in zip(gradients[i], parameters)) for i in range(len(values))]
+    )
+    return change, predicted
+
+
+def test_one_adversary_step_lowers_q_and_one_actor_step_lowers_the_actor_loss(trained):
+    """The players' objectives (lines 13-14): a small SGD step of the adversary on +Q lowers every agent's mean
+    Q; one of the actor on line 13's loss (``_gda_actor_loss``: -Q + the logit regulariser) lowers that loss;
+    each by its first-order amount, and neither touches the other player.
+
+    In float64, with a step far below the weights' scale: the first-order change then dominates both the
+    rounding and the curvature, so the check holds in exact arithmetic. (An Adam step of lr
+    0.01 need not improve the objective at all; nor does the actor's step raise Q where the regulariser's
+    gradient outweighs Q's.)
+    """
+    model, lr = trained, 1e-5
+    adams = {name: getattr(model, name).optimizer for name in ("actor", "adversary")}
+    use_sgd(model, lr)
+    model.policy.double()
+    try:
+        for player, objective in (("adversary", lambda batch, q, _: q), ("actor", model._gda_actor_loss)):
+            other = model.adversary if player == "actor" else model.actor
+            other_state = {k: v.clone() for k, v in other.state_dict().items()}
+            change, predicted = _sgd_step_changes(model, player, objective, lr)
+            assert all(th.equal(v, other_state[k]) for k, v in other.state_dict().items()), player  # untouched
+            assert (predicted < 0).all() and (change < 0).all(), (player, predicted, change)
+            th.testing.assert_close(change, predicted, rtol=0.05, atol=0, msg=player)
+    finally:
+        model.policy.float()
+        for name, optimizer in adams.items():
+            getattr(model, name).optimizer = optimizer
 
 
 @pytest.mark.parametrize("gda_mode", ["simultaneous", "alternating"])
@@ -108,22 +141,25 @@ def test_perturbations_stay_in_the_ball(trained, radius):
 
 
 def test_zero_radius_update_equals_maddpg():
+    """At d = 0 one RMARL update (critic, one GDA step, targets) computes MADDPG's gradients, and its
+    adversary gets none (compared under SGD: tests/numerics.py)."""
     env = make_marl_env("simple_spread_v3", seed=0)
     maddpg = MADDPG("MlpPolicy", env, seed=0, **{k: v for k, v in FAST.items() if k != "gda_steps"})
     maddpg.learn(700)
     rmarl = RMARL("MlpPolicy", env, seed=0, **{**FAST, "gda_steps": 1, "perturbation_radius": 0.0})
-    rmarl.policy.load_state_dict(maddpg.policy.state_dict(), strict=False)  # same actors and critics ...
-    # ... and optimiser states (deep copies: Optimizer.load_state_dict would share the moment tensors)
-    rmarl.actor.optimizer.load_state_dict(copy.deepcopy(maddpg.actor.optimizer.state_dict()))
-    rmarl.critic.optimizer.load_state_dict(copy.deepcopy(maddpg.critic.optimizer.state_dict()))
+    rmarl.policy.load_state_dict(maddpg.policy.state_dict(), strict=False)  # same actors and critics
+    expected, got = use_sgd(maddpg), use_sgd(rmarl)
     batch = maddpg.replay_buffer.sample(256)
     th.manual_seed(0)
     maddpg._train_step(batch)
     th.manual_seed(0)
     rmarl._train_step(batch)
+    adversary = got.pop("adversary").recorded
+    assert len(adversary) == 1 and all(not gradient.any() for gradient in adversary[0])
+    assert_same_gradients(expected, got, batch_size=256)
     rmarl_state = rmarl.policy.state_dict()
     for name, value in maddpg.policy.state_dict().items():
-        th.testing.assert_close(rmarl_state[name], value, rtol=1e-5, atol=1e-6, msg=name)
+        th.testing.assert_close(rmarl_state[name], value, **ROUNDING, msg=name)
 
 
 def test_rollouts_act_on_the_current_adversarys_perturbation(trained):
@@ -215,6 +251,7 @@ def test_heterogeneous_team_trains_and_never_perturbs_padding():
     assert model._n_updates > 0
 
 
+@pytest.mark.slow
 def test_short_training_beats_random_policy():
     """The learning signal: RMARL, trained under its own adversary, beats random actions (clean test).
 

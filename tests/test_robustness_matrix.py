@@ -68,6 +68,7 @@ def test_variants_are_named_option_sets_of_the_yaml():
         load_hyperparams("rmarl", "simple_spread_v3", variant="galaxy")
 
 
+@pytest.mark.slow
 def test_robustness_matrix_end_to_end_reusing_a_reproduce_grid(tmp_path):
     yaml_dir, output, reproduced = tiny_yaml_dir(tmp_path / "yaml"), tmp_path / "matrix", tmp_path / "reproduce"
     with open(yaml_dir / "rmarl.yml", "a") as file:

@@ -84,6 +84,7 @@ def test_overrides_are_parsed_safely_never_evaluated():
     assert parsed["x"] == "__import__('os')"  # a string, never code
 
 
+@pytest.mark.slow
 def test_cli_train_continue_enjoy_evaluate_plot(tmp_path):
     logs = str(tmp_path / "logs")
     zoo(
