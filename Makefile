@@ -1,10 +1,11 @@
 # Two commands do everything on a fresh machine:
 #   make run    set-up, then the main job (short RMARL + MADDPG training and their robustness table)
-#   make test   set-up, then the test suite
+#   make test   set-up, then the test suite (the long end-to-end checks are `make test-slow`)
+# CI (.ci/run) runs `make ci`: all of the test targets below.
 VENV ?= .venv
 PY := $(VENV)/bin/python
 
-.PHONY: setup run test test-slow lint
+.PHONY: setup run test test-slow test-kernels test-newest ci lint
 
 setup:
 	./scripts/setup.sh
@@ -15,8 +16,19 @@ run: setup
 test: setup
 	$(PY) -m pytest -q
 
+# training to a learning signal, whole zoo grids, signals, crashes and the Ray backend
 test-slow: setup
 	$(PY) -m pytest -q -m slow
+
+# the numeric-equivalence tests under the CPU kernel sets other than this machine's own
+test-kernels: setup
+	PY=$(PY) ./scripts/test_kernels.sh
+
+# a fresh venv from pyproject.toml alone (newest allowed releases), the wheel installed, the fast tests
+test-newest:
+	./scripts/test_newest_deps.sh
+
+ci: test test-slow test-kernels test-newest
 
 lint: setup
 	$(VENV)/bin/ruff check . && $(VENV)/bin/ruff format --check .

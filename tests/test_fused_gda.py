@@ -242,6 +242,7 @@ def test_whole_updates_equal_autograd(settings):
             learning_starts=10**9,
             batch_size=128,
             gda_steps=4,
+            max_grad_norm=1e-5,  # below every module's gradient norm here: the per-agent clipping acts at every step
             **UPDATE_SETTINGS[settings],
         )
         assert (model._fused_gda_step() is not None) == (backend == "fused")

@@ -30,29 +30,30 @@ def trained():
     return _rmarl(1_500)
 
 
-def _sgd_step_changes(model, player, objective, lr):
+def _sgd_step_changes(model, player, loss, objective, lr):
     """One SGD step of ``player`` through ``model._optimizer_step`` (per-agent clipping included) on
-    ``objective(batch, mean_q, regularizer).sum()``: each agent's change of its objective, and the first-order
-    prediction ``-lr * <d objective^i / d theta^i, clipped gradient^i>`` (agent i's weights move only its own)."""
+    ``loss(batch, mean_q, regularizer).sum()``: each agent's change of ``objective`` (same arguments), and the
+    first-order prediction ``-lr * <d objective^i / d theta^i, clipped gradient^i>`` (agent i's weights move
+    only its own)."""
     batch = model.replay_buffer.sample(512)
     batch = type(batch)(*(tensor.double() for tensor in batch))
     context = model._gda_context(batch)
     module, other = getattr(model, player), model.adversary if player == "actor" else model.actor
 
-    def evaluate():
+    def forward():
         th.manual_seed(0)  # the same Gumbel noise at every evaluation
-        return objective(batch, *model._gda_forward(batch, context))
+        return batch, *model._gda_forward(batch, context)
 
     with th.no_grad():
-        before = evaluate()
+        before = objective(*forward())
     other.requires_grad_(False)
-    values = evaluate()
     parameters = list(module.parameters())
+    values = objective(*forward())
     gradients = [th.autograd.grad(values[i], parameters, retain_graph=True) for i in range(len(values))]
-    model._optimizer_step(module, values.sum())
+    model._optimizer_step(module, loss(*forward()).sum())
     other.requires_grad_(True)
     with th.no_grad():
-        change = evaluate() - before
+        change = objective(*forward()) - before
     predicted = th.stack(
         [-lr * sum((g[i] * p.grad[i]).sum() for g, p in zip(gradients[i], parameters)) for i in range(len(values))]
     )
@@ -61,23 +62,28 @@ def _sgd_step_changes(model, player, objective, lr):
 
 def test_one_adversary_step_lowers_q_and_one_actor_step_lowers_the_actor_loss(trained):
     """The players' objectives (lines 13-14): a small SGD step of the adversary on +Q lowers every agent's mean
-    Q; one of the actor on line 13's loss (``_gda_actor_loss``: -Q + the logit regulariser) lowers that loss;
+    Q; one of the actor on RMARL's actor loss (``_gda_actor_loss``) lowers the paper's, -Q + 1e-3 mean(logits^2);
     each by its first-order amount, and neither touches the other player.
 
     In float64, with a step far below the weights' scale: the first-order change then dominates both the
-    rounding and the curvature, so the check holds in exact arithmetic. (An Adam step of lr
-    0.01 need not improve the objective at all; nor does the actor's step raise Q where the regulariser's
-    gradient outweighs Q's.)
+    rounding and the curvature, so the check holds in exact arithmetic. (An Adam step of lr 0.01 need not
+    improve the objective at all; nor does the actor's step raise Q where the regulariser's gradient
+    outweighs Q's.)
     """
     model, lr = trained, 1e-5
     adams = {name: getattr(model, name).optimizer for name in ("actor", "adversary")}
     use_sgd(model, lr)
     model.policy.double()
+    paper_actor_loss = lambda batch, q, regularizer: -q + 1e-3 * regularizer  # noqa: E731
+    adversary_loss = lambda batch, q, regularizer: q  # noqa: E731
     try:
-        for player, objective in (("adversary", lambda batch, q, _: q), ("actor", model._gda_actor_loss)):
+        for player, loss, objective in (
+            ("adversary", adversary_loss, adversary_loss),
+            ("actor", model._gda_actor_loss, paper_actor_loss),
+        ):
             other = model.adversary if player == "actor" else model.actor
             other_state = {k: v.clone() for k, v in other.state_dict().items()}
-            change, predicted = _sgd_step_changes(model, player, objective, lr)
+            change, predicted = _sgd_step_changes(model, player, loss, objective, lr)
             assert all(th.equal(v, other_state[k]) for k, v in other.state_dict().items()), player  # untouched
             assert (predicted < 0).all() and (change < 0).all(), (player, predicted, change)
             th.testing.assert_close(change, predicted, rtol=0.05, atol=0, msg=player)
