@@ -54,7 +54,7 @@ def assert_same_gradients(reference: dict[str, RecordingSGD], got: dict[str, Rec
     allowance: where a ReLU's input sits at rounding level for one sample (its output is ~0 either way),
     the two implementations may pass or stop that sample's gradient through it, a jump of at most that
     sample's share of the batch mean (at most ``1 / sqrt(batch_size)`` of its scale, where the samples
-    cancel). Such events are rare (a few per million unit evaluations), so at most
+    cancel). Such events are rare (a ReLU input has to land within rounding of zero), so at most
     :data:`KINKED_SLICES` (step, agent) slices per module may differ that much; a wrong term in any step's
     maths shows in every step.
     """
