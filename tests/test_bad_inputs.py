@@ -148,7 +148,7 @@ BAD_INPUTS = [
     (
         "batch size 0",
         lambda _: MADDPG("MlpPolicy", make_marl_env(SPREAD), batch_size=0),
-        "batch_size must be a positive integer",
+        "batch_size must be an integer >= 1",
     ),
     (
         "gda_steps < 1",
@@ -158,7 +158,7 @@ BAD_INPUTS = [
     (
         "negative radius",
         lambda _: RMARL("MlpPolicy", make_marl_env(SPREAD), perturbation_radius=-1.0),
-        "perturbation_radius must be >= 0",
+        "perturbation_radius must be a number >= 0",
     ),
     (
         "negative attack radius",

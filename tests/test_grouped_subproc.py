@@ -228,9 +228,9 @@ def toy_env_fns(n):
     [
         (0, r"n_workers must be between 1 and the number of envs \(3\), got 0"),
         (4, r"n_workers must be between 1 and the number of envs \(3\), got 4"),
-        (1.5, "n_workers must be an int, got 1.5"),
-        ("2", "n_workers must be an int, got '2'"),
-        (True, "n_workers must be an int, got True"),
+        (1.5, "n_workers must be an integer, got 1.5"),
+        ("2", "n_workers must be an integer, got '2'"),
+        (True, "n_workers must be an integer, got True"),
     ],
 )
 def test_bad_worker_counts_are_refused_in_one_line(n_workers, message):

@@ -228,7 +228,7 @@ def test_save_load_includes_adversaries_and_resumes_identically(tmp_path):
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
-        ({"perturbation_radius": -0.1}, "perturbation_radius must be >= 0"),
+        ({"perturbation_radius": -0.1}, "perturbation_radius must be a number >= 0"),
         ({"perturbation_radius": "big"}, "perturbation_radius must be a number"),
         ({"gda_steps": 0}, "gda_steps must be an integer >= 1"),
         ({"gda_mode": "sequential"}, "Unknown gda_mode 'sequential'"),

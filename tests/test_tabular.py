@@ -78,7 +78,7 @@ def _base():
         (lambda t, r, a: (t * 2, r, a, 0.9), r"transitions\[\(0, 0\)\] sums to 2"),
         (lambda t, r, a: (t - np.array([0.6, -0.6]) * [[1], [1]], r, a, 0.9), "negative probability"),
         (lambda t, r, a: (t, r * np.nan, a, 0.9), "rewards contains non-finite"),
-        (lambda t, r, a: (t, r, a, 1.0), r"gamma must be in \[0, 1\)"),
+        (lambda t, r, a: (t, r, a, 1.0), r"gamma must be a number in \[0, 1\), got 1.0"),
         (lambda t, r, a: (t, r, a, "0.9"), "gamma must be a number"),
         (lambda t, r, a: (t, r, a, np.ones((5, 5))), r"gamma must be a number in \[0, 1\), got <ndarray of shape"),
         (lambda t, r, a: (t, r, a[:, :1], 0.9), "admissible must have shape"),

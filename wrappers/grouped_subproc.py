@@ -42,6 +42,8 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 )
 from stable_baselines3.common.vec_env.util import dict_to_obs, obs_space_info
 
+from sb3_rmarl.common.validation import check_integer
+
 # seconds close() waits for a worker to exit by itself before terminating it
 _JOIN_TIMEOUT_S = 10.0
 
@@ -168,8 +170,7 @@ class GroupedSubprocVecEnv(VecEnv):
             raise ValueError("GroupedSubprocVecEnv needs at least one env function, got none")
         if n_workers is None:
             n_workers = min(n_envs, os.cpu_count() or 1)
-        if isinstance(n_workers, bool) or not isinstance(n_workers, int | np.integer):
-            raise ValueError(f"n_workers must be an int, got {n_workers!r}")
+        check_integer("n_workers", n_workers)
         if not 1 <= n_workers <= n_envs:
             raise ValueError(f"n_workers must be between 1 and the number of envs ({n_envs}), got {n_workers}")
         n_workers = int(n_workers)  # a NumPy integer would leak into groups and messages

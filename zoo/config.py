@@ -17,6 +17,7 @@ from typing import Any
 import yaml
 
 import sb3_rmarl
+from sb3_rmarl.common.validation import require
 from sb3_rmarl.wrappers import MPE_ENV_IDS
 
 HYPERPARAMS_DIR = Path(__file__).parent / "hyperparams"
@@ -156,8 +157,7 @@ def make_run_env(env_id: str, run: dict[str, Any], seed: int | None) -> Any:
     from sb3_rmarl.wrappers import make_marl_env
 
     batched = run.get("batched_env", False)
-    if not isinstance(batched, bool):
-        raise ValueError(f"batched_env must be true or false, got {batched!r}")
+    require(isinstance(batched, bool), "batched_env", "true or false", batched)
     return make_marl_env(
         env_id,
         n_envs=int(run.get("n_envs", 1)),

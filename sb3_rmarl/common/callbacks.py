@@ -10,6 +10,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_rmarl.common.resume import save_run_state
+from sb3_rmarl.common.validation import check_integer
 
 
 class EpisodeRecorder(BaseCallback):
@@ -78,8 +79,7 @@ class RunStateCheckpoint(BaseCallback):
         self, save_freq: int, folder: str | os.PathLike, extra_envs: dict[str, Any] | None = None, verbose: int = 0
     ):
         super().__init__(verbose)
-        if isinstance(save_freq, bool) or not isinstance(save_freq, int) or save_freq < 1:
-            raise ValueError(f"save_freq must be a positive integer, got {save_freq!r}")
+        check_integer("save_freq", save_freq, 1)
         self.save_freq, self.folder, self.extra_envs = save_freq, Path(folder), extra_envs
         self._next_save = save_freq
 

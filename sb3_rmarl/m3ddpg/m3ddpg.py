@@ -8,6 +8,7 @@ import torch as th
 import torch.nn.functional as F
 
 from sb3_rmarl.common.buffers import MultiAgentReplayBufferSamples
+from sb3_rmarl.common.validation import check_number
 from sb3_rmarl.maddpg.maddpg import MADDPG
 
 
@@ -34,8 +35,7 @@ class M3DDPG(MADDPG):
         **kwargs: Any,
     ):
         for name, value in (("adversarial_eps", adversarial_eps), ("adversarial_eps_target", adversarial_eps_target)):
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0:
-                raise ValueError(f"{name} must be a number >= 0, got {value!r}")
+            check_number(name, value, minimum=0)
         self.adversarial_eps, self.adversarial_eps_target = float(adversarial_eps), float(adversarial_eps_target)
         super().__init__(policy, env, **kwargs)
         self._init_kwargs.update(adversarial_eps=adversarial_eps, adversarial_eps_target=adversarial_eps_target)

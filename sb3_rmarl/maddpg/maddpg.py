@@ -22,6 +22,7 @@ from sb3_rmarl.common.batched import clip_grad_norm_per_agent
 from sb3_rmarl.common.buffers import MultiAgentReplayBuffer, MultiAgentReplayBufferSamples
 from sb3_rmarl.common.checkpointing import CheckpointMixin
 from sb3_rmarl.common.multi_agent import MultiAgentMixin
+from sb3_rmarl.common.validation import check_integer, check_number, is_number, require
 from sb3_rmarl.maddpg.policies import MADDPGPolicy
 from sb3_rmarl.perturbations import Perturbation
 
@@ -32,13 +33,6 @@ class ActorLossOutput(NamedTuple):
     loss: th.Tensor  # scalar, summed over agents (each agent's gradient is its own loss's gradient)
     per_agent: th.Tensor  # [n_agents] detached actor losses
     q_values: th.Tensor  # [n_agents] detached mean Q^i of the actor's own action
-
-
-def _positive(name: str, value: Any, integer: bool = False) -> None:
-    kind = int if integer else (int, float)
-    if isinstance(value, bool) or not isinstance(value, kind) or not value > 0:
-        wanted = "a positive integer" if integer else "a positive number"
-        raise ValueError(f"{name} must be {wanted}, got {value!r}")
 
 
 class MADDPG(CheckpointMixin, MultiAgentMixin, OffPolicyAlgorithm):
@@ -110,20 +104,15 @@ class MADDPG(CheckpointMixin, MultiAgentMixin, OffPolicyAlgorithm):
         _init_setup_model: bool = True,
     ):
         self._check_policy(policy, MADDPGPolicy)
-        _positive("learning_rate", learning_rate)
+        check_number("learning_rate", learning_rate, positive=True)
         for name, value in (("buffer_size", buffer_size), ("batch_size", batch_size), ("train_freq", train_freq)):
-            _positive(name, value, integer=True)
-        _positive("max_grad_norm", max_grad_norm)
-        if not (isinstance(gradient_steps, int) and gradient_steps >= 1):
-            raise ValueError(f"gradient_steps must be an integer >= 1, got {gradient_steps!r}")
-        if not (isinstance(learning_starts, int) and learning_starts >= 0):
-            raise ValueError(f"learning_starts must be an integer >= 0, got {learning_starts!r}")
-        if not 0.0 < tau <= 1.0:
-            raise ValueError(f"tau must be in (0, 1], got {tau!r}")
-        if not 0.0 <= gamma < 1.0:
-            raise ValueError(f"gamma must be in [0, 1), got {gamma!r}")
-        if actor_regularization < 0:
-            raise ValueError(f"actor_regularization must be >= 0, got {actor_regularization!r}")
+            check_integer(name, value, 1)
+        check_number("max_grad_norm", max_grad_norm, positive=True)
+        check_integer("gradient_steps", gradient_steps, 1)
+        check_integer("learning_starts", learning_starts, 0)
+        require(is_number(tau) and 0 < tau <= 1, "tau", "a number in (0, 1]", tau)
+        require(is_number(gamma) and 0 <= gamma < 1, "gamma", "a number in [0, 1)", gamma)
+        check_number("actor_regularization", actor_regularization, minimum=0)
         env = self._read_env(env, seed, train_perturbation)
         policy_kwargs = self._record_init_kwargs(
             policy,

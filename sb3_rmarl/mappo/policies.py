@@ -16,6 +16,7 @@ from torch import nn
 from sb3_rmarl.common.action_heads import masked_logits
 from sb3_rmarl.common.batched import BatchedLinear, BatchedMLP, activation_name, get_activation
 from sb3_rmarl.common.layout import AgentLayout
+from sb3_rmarl.common.validation import check_number
 
 
 class ValueNormalizer(nn.Module):
@@ -130,8 +131,7 @@ class MAPPOPolicy(BasePolicy):
                 raise ValueError(f"{name} must be a non-empty list of positive layer sizes, got {list(arch)}")
         if share_parameters not in (None, True, False):
             raise ValueError(f"share_parameters must be True, False or None (auto), got {share_parameters!r}")
-        if isinstance(log_std_init, bool) or not isinstance(log_std_init, (int, float)):
-            raise ValueError(f"log_std_init must be a number, got {log_std_init!r}")
+        check_number("log_std_init", log_std_init)
         self.layout = layout
         self.discrete = isinstance(action_space, spaces.MultiDiscrete)
         self.action_head = "categorical" if self.discrete else "gaussian"  # gradient attacks read this

@@ -7,29 +7,19 @@ from typing import Any
 import gymnasium as gym
 from stable_baselines3.common.vec_env import VecEnv
 
-
-def _is_number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
-
-
-def _require(condition: bool, name: str, wanted: str, value: Any) -> None:
-    if not condition:
-        raise ValueError(f"{name} must be {wanted}, got {value!r}")
+from sb3_rmarl.common.validation import check_integer, check_number, is_number, require
 
 
 def check_hyperparameters(values: dict[str, Any]) -> None:
     """Check MAPPO's numeric hyperparameters (numbers only: checkpoints store them as JSON)."""
     for name in ("learning_rate", "critic_learning_rate"):
-        optional = name == "critic_learning_rate" and values[name] is None
-        _require(optional or (_is_number(values[name]) and values[name] > 0), name, "a positive number", values[name])
+        if not (name == "critic_learning_rate" and values[name] is None):
+            check_number(name, values[name], positive=True)
     for name in ("n_steps", "batch_size", "n_epochs"):
-        value = values[name]
-        _require(
-            isinstance(value, int) and not isinstance(value, bool) and value > 0, name, "a positive integer", value
-        )
-    _require(_is_number(values["gamma"]) and 0 <= values["gamma"] < 1, "gamma", "in [0, 1)", values["gamma"])
+        check_integer(name, values[name], 1)
+    require(is_number(values["gamma"]) and 0 <= values["gamma"] < 1, "gamma", "a number in [0, 1)", values["gamma"])
     gae_lambda = values["gae_lambda"]
-    _require(_is_number(gae_lambda) and 0 <= gae_lambda <= 1, "gae_lambda", "in [0, 1]", gae_lambda)
+    require(is_number(gae_lambda) and 0 <= gae_lambda <= 1, "gae_lambda", "a number in [0, 1]", gae_lambda)
     for name, optional in (
         ("clip_range", False),
         ("clip_range_vf", True),
@@ -40,10 +30,8 @@ def check_hyperparameters(values: dict[str, Any]) -> None:
     ):
         value = values[name]
         wanted = "a positive number or None" if optional else "a positive number"
-        _require((optional and value is None) or (_is_number(value) and value > 0), name, wanted, value)
-    _require(
-        _is_number(values["ent_coef"]) and values["ent_coef"] >= 0, "ent_coef", "a number >= 0", values["ent_coef"]
-    )
+        require((optional and value is None) or (is_number(value) and value > 0), name, wanted, value)
+    check_number("ent_coef", values["ent_coef"], minimum=0)
 
 
 def scenario_id(env: VecEnv | gym.Env) -> str | None:

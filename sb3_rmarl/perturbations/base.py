@@ -20,12 +20,7 @@ from typing import Any
 import torch as th
 
 from sb3_rmarl.common.layout import AgentLayout
-
-
-def _check_radius(radius: float) -> float:
-    if not isinstance(radius, (int, float)) or isinstance(radius, bool) or not radius >= 0:
-        raise ValueError(f"perturbation radius must be a number >= 0, got {radius!r}")
-    return float(radius)
+from sb3_rmarl.common.validation import check_number
 
 
 class Perturbation:
@@ -37,7 +32,7 @@ class Perturbation:
     """
 
     def __init__(self, layout: AgentLayout, radius: float = 1.0, agents: list[str] | None = None):
-        self.radius = _check_radius(radius)
+        self.radius = check_number("perturbation radius", radius, minimum=0)
         self.layout = layout
         self.agents = None if agents is None else [str(name) for name in agents]
         obs_mask = th.as_tensor(layout.obs_mask())

@@ -20,6 +20,7 @@ from typing import Any
 import torch as th
 
 from sb3_rmarl.common.layout import AgentLayout
+from sb3_rmarl.common.validation import check_integer
 from sb3_rmarl.perturbations.base import Perturbation
 
 OBJECTIVES = ("action", "critic")
@@ -58,8 +59,7 @@ class GradientAttack(Perturbation):
         super().__init__(layout, radius, agents)
         if objective not in OBJECTIVES:
             raise ValueError(f"Unknown attack objective {objective!r}; valid objectives: {list(OBJECTIVES)}")
-        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
-            raise ValueError(f"attack steps must be an integer >= 1, got {steps!r}")
+        check_integer("attack steps", steps, 1)
         if step_size is not None and not step_size > 0:
             raise ValueError(f"attack step_size must be > 0, got {step_size!r}")
         self.objective, self.steps, self.random_start = objective, steps, bool(random_start)

@@ -48,6 +48,8 @@ from typing import Any
 import torch as th
 from torch import nn
 
+from sb3_rmarl.common.validation import check_bool, check_integer, check_number, check_probability
+
 # The recommended robust configuration (issue 10's robustness matrix, results/robustness/): the actors train
 # against the per-sample worst case on their critics on half the samples, and the critics learn from clean
 # rollouts and targets. On simple_spread (3 seeds, paper budget) it keeps MADDPG's clean reward and far more
@@ -76,29 +78,14 @@ class RobustnessOptions:
     smoothness_adversary_candidate: bool = False
 
     def __post_init__(self) -> None:
-        probability = self.clean_observation_prob
-        if isinstance(probability, bool) or not isinstance(probability, (int, float)) or not 0 <= probability <= 1:
-            raise ValueError(f"clean_observation_prob must be a probability in [0, 1], got {probability!r}")
-        if not isinstance(self.random_radius, bool):
-            raise ValueError(f"random_radius must be True or False, got {self.random_radius!r}")
-        if not isinstance(self.clean_rollouts_and_targets, bool):
-            raise ValueError(
-                f"clean_rollouts_and_targets must be True or False, got {self.clean_rollouts_and_targets!r}"
-            )
-        if not isinstance(self.smoothness_adversary_candidate, bool):
-            raise ValueError(
-                f"smoothness_adversary_candidate must be True or False, got {self.smoothness_adversary_candidate!r}"
-            )
+        check_probability("clean_observation_prob", self.clean_observation_prob)
+        for name in ("random_radius", "clean_rollouts_and_targets", "smoothness_adversary_candidate"):
+            check_bool(name, getattr(self, name))
         if self.smoothness_adversary_candidate and not self.smoothness_coef > 0:
             raise ValueError("smoothness_adversary_candidate needs the smoothness term: set smoothness_coef > 0")
         for name in ("adversary_population", "adversary_snapshot_interval", "smoothness_steps", "worst_case_steps"):
-            value = getattr(self, name)
-            minimum = 0 if name in ("adversary_population", "worst_case_steps") else 1
-            if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-                raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-        coef = self.smoothness_coef
-        if isinstance(coef, bool) or not isinstance(coef, (int, float)) or not coef >= 0:
-            raise ValueError(f"smoothness_coef must be a number >= 0, got {coef!r}")
+            check_integer(name, getattr(self, name), 0 if name in ("adversary_population", "worst_case_steps") else 1)
+        check_number("smoothness_coef", self.smoothness_coef, minimum=0)
         if self.adversary_population > 0 and self.worst_case_steps > 0:
             raise ValueError(
                 "adversary_population and worst_case_steps both choose what the actors train against: set one of them"

@@ -14,6 +14,7 @@ from sb3_rmarl.common.action_heads import logit_regularizer
 from sb3_rmarl.common.batched import clip_flat_grad_norm_per_agent
 from sb3_rmarl.common.buffers import MultiAgentReplayBufferSamples
 from sb3_rmarl.common.flat_adam import FlatAdam, flat_adam_unsupported
+from sb3_rmarl.common.validation import check_integer, check_number
 from sb3_rmarl.maddpg.maddpg import MADDPG
 from sb3_rmarl.maddpg.policies import CriticContext
 from sb3_rmarl.perturbations import LearnedAdversary
@@ -134,22 +135,18 @@ class RMARL(MADDPG):
             clean_rollouts_and_targets,
             smoothness_adversary_candidate,
         )
-        if isinstance(perturbation_radius, bool) or not isinstance(perturbation_radius, (int, float)):
-            raise ValueError(f"perturbation_radius must be a number >= 0, got {perturbation_radius!r}")
-        if not perturbation_radius >= 0:
-            raise ValueError(f"perturbation_radius must be >= 0, got {perturbation_radius!r}")
-        if isinstance(gda_steps, bool) or not isinstance(gda_steps, int) or gda_steps < 1:
-            raise ValueError(f"gda_steps must be an integer >= 1, got {gda_steps!r}")
+        check_number("perturbation_radius", perturbation_radius, minimum=0)
+        check_integer("gda_steps", gda_steps, 1)
         if gda_mode not in GDA_MODES:
             raise ValueError(f"Unknown gda_mode {gda_mode!r}; valid modes: {list(GDA_MODES)}")
         if gda_backend not in GDA_BACKENDS:
             raise ValueError(f"Unknown gda_backend {gda_backend!r}; valid backends: {list(GDA_BACKENDS)}")
-        if adversary_learning_rate is not None and not adversary_learning_rate > 0:
-            raise ValueError(f"adversary_learning_rate must be a positive number, got {adversary_learning_rate!r}")
+        if adversary_learning_rate is not None:
+            check_number("adversary_learning_rate", adversary_learning_rate, positive=True)
         if len(adversary_net_arch) == 0 or any(int(size) < 1 for size in adversary_net_arch):
             raise ValueError(f"adversary_net_arch must be a non-empty list of positive sizes, got {adversary_net_arch}")
-        if adversary_noise_std is not None and not adversary_noise_std > 0:
-            raise ValueError(f"adversary_noise_std must be > 0 or None, got {adversary_noise_std!r}")
+        if adversary_noise_std is not None:
+            check_number("adversary_noise_std", adversary_noise_std, positive=True)
         if kwargs.get("train_perturbation") is not None:
             raise ValueError("RMARL perturbs with its own adversary: use adversary_noise_std, not train_perturbation")
         self.perturbation_radius = float(perturbation_radius)

@@ -6,8 +6,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sb3_rmarl.common.validation import check_integer
 from sb3_rmarl.tabular.evaluation import robust_value_fixed_point
-from sb3_rmarl.tabular.game import StateAdversarialGame, short_repr, truthful_adversaries, uniform_agent_policies
+from sb3_rmarl.tabular.game import StateAdversarialGame, truthful_adversaries, uniform_agent_policies
 
 
 @dataclass(frozen=True)
@@ -63,8 +64,7 @@ def certify_no_equilibrium(game: StateAdversarialGame, resolution: int = 100) ->
     """
     if game.num_agents != 1:
         raise ValueError(f"certify_no_equilibrium needs a one-agent game, got {game.num_agents} agents")
-    if isinstance(resolution, bool) or not isinstance(resolution, (int, np.integer)) or resolution < 1:
-        raise ValueError(f"resolution must be an integer >= 1, got {short_repr(resolution)}")
+    check_integer("resolution", resolution, 1)
     num_states, num_actions = game.num_states, game.action_counts[0]
     robust, q_values = robust_value_fixed_point(game, uniform_agent_policies(game), truthful_adversaries(game), 0)
     rows = np.array([c for c in _compositions(resolution, num_actions)], dtype=float) / resolution  # [R, A]

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sb3_rmarl.common.validation import check_integer, check_number, describe
 from sb3_rmarl.tabular.best_response import adversary_best_response
 from sb3_rmarl.tabular.evaluation import evaluate, robust_value_fixed_point
 from sb3_rmarl.tabular.game import (
@@ -29,7 +30,6 @@ from sb3_rmarl.tabular.game import (
     effective_policies,
     joint_action_probabilities,
     marginalize_others,
-    short_repr,
     truthful_adversaries,
     uniform_agent_policies,
 )
@@ -252,16 +252,14 @@ def solve_robust_equilibrium(
     :return: the best candidate and the verdict.
     """
     if method not in ("fictitious_play", "best_response"):
-        raise ValueError(f"method must be 'fictitious_play' or 'best_response', got {short_repr(method)}")
+        raise ValueError(f"method must be 'fictitious_play' or 'best_response', got {describe(method)}")
     if averaging not in ("linear", "uniform"):
-        raise ValueError(f"averaging must be 'linear' or 'uniform', got {short_repr(averaging)}")
-    for value, what in ((iterations, "iterations"), (stage_iterations, "stage_iterations")):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-            raise ValueError(f"{what} must be an integer >= 1, got {short_repr(value)}")
+        raise ValueError(f"averaging must be 'linear' or 'uniform', got {describe(averaging)}")
+    check_integer("iterations", iterations, 1)
+    check_integer("stage_iterations", stage_iterations, 1)
     if tolerance is None:
         tolerance = 1e-4 * max(np.abs(game.rewards).max(), 1e-12) / (1 - game.gamma)
-    if isinstance(tolerance, bool) or not isinstance(tolerance, (int, float, np.floating)) or not tolerance >= 0:
-        raise ValueError(f"tolerance must be a number >= 0, got {short_repr(tolerance)}")
+    check_number("tolerance", tolerance, minimum=0)
     pi = check_agent_policies(game, uniform_agent_policies(game) if initial_pi is None else initial_pi)
     chi = check_adversary_policies(game, truthful_adversaries(game) if initial_chi is None else initial_chi)
     n, num_states = game.num_agents, game.num_states

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sb3_rmarl.common.validation import check_integer
 from sb3_rmarl.tabular.game import (
     StateAdversarialGame,
     _check_agent_index,
@@ -19,7 +20,6 @@ from sb3_rmarl.tabular.game import (
     effective_policies,
     joint_action_probabilities,
     marginalize_others,
-    short_repr,
 )
 from sb3_rmarl.tabular.mdp import solve_mdp
 
@@ -161,15 +161,13 @@ def monte_carlo_values(
     :return: ``(mean [n], standard error [n])`` of the discounted returns.
     """
     pi, chi = check_agent_policies(game, pi), check_adversary_policies(game, chi)
-    for value, what, low in ((initial_state, "initial_state", 0), (num_episodes, "num_episodes", 2)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-            raise ValueError(f"{what} must be an integer >= {low}, got {short_repr(value)}")
+    check_integer("initial_state", initial_state, 0)
+    check_integer("num_episodes", num_episodes, 2)
     if initial_state >= game.num_states:
         raise ValueError(f"initial_state must be in [0, {game.num_states}), got {initial_state}")
     if horizon is None:
         horizon = 1 if game.gamma == 0 else int(np.ceil(np.log(1e-6) / np.log(game.gamma)))
-    if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
-        raise ValueError(f"horizon must be an integer >= 1, got {short_repr(horizon)}")
+    check_integer("horizon", horizon, 1)
     rng = np.random.default_rng(seed)
     n = game.num_agents
     states = np.full(num_episodes, initial_state)

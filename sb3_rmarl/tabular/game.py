@@ -18,16 +18,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sb3_rmarl.common.validation import describe, is_integer, is_number, require
+
 PROBABILITY_TOLERANCE = 1e-8
-
-
-def short_repr(value) -> str:
-    """A one-line, short description of a user input for error messages."""
-    text = repr(value)
-    if "\n" in text or len(text) > 60:
-        shape = getattr(value, "shape", None)
-        return f"<{type(value).__name__}{'' if shape is None else f' of shape {tuple(shape)}'}>"
-    return text
 
 
 def _names(names: Sequence[str] | None, count: int, prefix: str, what: str) -> tuple[str, ...]:
@@ -86,10 +79,7 @@ class StateAdversarialGame:
         if np.any(np.abs(sums - 1) > PROBABILITY_TOLERANCE):
             index = tuple(int(k) for k in np.argwhere(np.abs(sums - 1) > PROBABILITY_TOLERANCE)[0])
             raise ValueError(f"transitions[{index}] sums to {sums[index]:.6g}, not 1")
-        if isinstance(self.gamma, bool) or not isinstance(self.gamma, (int, float, np.floating)):
-            raise ValueError(f"gamma must be a number in [0, 1), got {short_repr(self.gamma)}")
-        if not 0 <= float(self.gamma) < 1:
-            raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
+        require(is_number(self.gamma) and 0 <= self.gamma < 1, "gamma", "a number in [0, 1)", self.gamma)
         admissible = np.asarray(self.admissible)
         if admissible.shape != (num_agents, num_states, num_states):
             raise ValueError(
@@ -170,9 +160,9 @@ class StateAdversarialGame:
         if radii is None:
             radii = np.asarray(radius, dtype=float)
             if radii.shape != (num_agents,):
-                raise ValueError(f"radius must be one number or one per agent ({num_agents}), got {short_repr(radius)}")
+                raise ValueError(f"radius must be one number or one per agent ({num_agents}), got {describe(radius)}")
         if not np.all(np.isfinite(radii)) or np.any(radii < 0):
-            raise ValueError(f"radius must be >= 0, got {short_repr(radius)}")
+            raise ValueError(f"radius must be >= 0, got {describe(radius)}")
         # a small slack so that a radius equal to a distance counts as inside the ball despite rounding
         admissible = distances[None, :, :] <= radii[:, None, None] + 1e-12
         return cls(transitions=transitions, rewards=rewards, gamma=gamma, admissible=admissible, **kwargs)
@@ -230,8 +220,7 @@ class StateAdversarialGame:
 
 
 def _check_agent_index(game: StateAdversarialGame, agent: int) -> int:
-    if isinstance(agent, bool) or not isinstance(agent, (int, np.integer)) or not 0 <= agent < game.num_agents:
-        raise ValueError(f"agent must be an index in [0, {game.num_agents}), got {short_repr(agent)}")
+    require(is_integer(agent) and 0 <= agent < game.num_agents, "agent", f"an index in [0, {game.num_agents})", agent)
     return int(agent)
 
 
@@ -252,7 +241,7 @@ def _policy_arrays(
 ) -> list[np.ndarray]:
     """One float array per agent, of the expected shape, each row a probability distribution."""
     if not isinstance(policies, (list, tuple, np.ndarray)):
-        raise ValueError(f"{name} must be a list with one array per agent, got {short_repr(policies)}")
+        raise ValueError(f"{name} must be a list with one array per agent, got {describe(policies)}")
     if isinstance(policies, np.ndarray) and policies.dtype != object and policies.ndim != 3:
         raise ValueError(
             f"{name} must be a list of {game.num_agents} arrays of shape {shape_text}, got one array {policies.shape}"
@@ -338,7 +327,7 @@ def deterministic_policy(actions: Sequence[int], num_actions: int) -> np.ndarray
     """
     actions = np.asarray(actions, dtype=int)
     if actions.ndim != 1 or np.any(actions < 0) or np.any(actions >= num_actions):
-        raise ValueError(f"actions must be indices in [0, {num_actions}), got {short_repr(actions.tolist())}")
+        raise ValueError(f"actions must be indices in [0, {num_actions}), got {describe(actions.tolist())}")
     return np.eye(num_actions)[actions]
 
 

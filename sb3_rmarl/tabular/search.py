@@ -13,12 +13,12 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from sb3_rmarl.common.validation import describe
 from sb3_rmarl.tabular.game import (
     StateAdversarialGame,
     effective_policies,
     joint_action_probabilities,
     marginalize_others,
-    short_repr,
 )
 
 
@@ -52,7 +52,7 @@ def check_weights(game: StateAdversarialGame, weights: Sequence[float] | None) -
         return np.full(game.num_agents, 1.0 / game.num_agents)
     weights = np.asarray(weights, dtype=float)
     if weights.shape != (game.num_agents,) or not np.all(np.isfinite(weights)) or np.any(weights < 0):
-        raise ValueError(f"weights must be {game.num_agents} finite numbers >= 0, got {short_repr(weights.tolist())}")
+        raise ValueError(f"weights must be {game.num_agents} finite numbers >= 0, got {describe(weights.tolist())}")
     if weights.sum() <= 0:
         raise ValueError("weights must not all be zero")
     return weights
