@@ -19,6 +19,7 @@ def fast_kwargs():
 @pytest.fixture
 def no_leaked_files():
     """Fail the test if it leaves a file open (a ResourceWarning when the handle is collected)."""
+    gc.collect()  # what earlier tests left behind is collected now, outside the record: each test answers for its own
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ResourceWarning)
         yield

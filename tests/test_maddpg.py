@@ -126,6 +126,7 @@ def test_callbacks_progress_bar_and_per_agent_logging(tmp_path, fast_kwargs):
 
     model.set_logger(configure(str(tmp_path / "csv"), ["csv"]))
     model.learn(500, reset_num_timesteps=False, log_interval=10)
+    model.logger.close()  # SB3's CSV writer holds its file open until closed
     header = (tmp_path / "csv" / "progress.csv").read_text().splitlines()[0].split(",")
     for name in ("agent_0", "agent_1", "agent_2"):
         for key in ("train/critic_loss", "train/actor_loss", "rollout/agent_ep_rew_mean"):

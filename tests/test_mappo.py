@@ -298,6 +298,7 @@ def test_callbacks_progress_bar_tensorboard_and_per_agent_logs(tmp_path):
     assert list((tmp_path / "tb").rglob("events.out.tfevents.*"))
     model.set_logger(configure(str(tmp_path / "csv"), ["csv"]))
     model.learn(100, reset_num_timesteps=False)
+    model.logger.close()  # SB3's CSV writer holds its file open until closed
     header = (tmp_path / "csv" / "progress.csv").read_text().splitlines()[0].split(",")
     for name in ("agent_0", "agent_1", "agent_2"):
         for key in ("policy_loss", "value_loss", "entropy_loss", "approx_kl", "clip_fraction", "explained_variance"):
