@@ -168,7 +168,7 @@ BAD_INPUTS = [
     (
         "noise std <= 0",
         lambda _: make_perturbation({"name": "truncated_normal", "std": 0}, _layout()),
-        "std must be > 0",
+        "std must be a positive number",
     ),
     (
         "noise low >= high",

@@ -49,7 +49,7 @@ def test_noise_is_reproducible_from_the_generator_seed():
 @pytest.mark.parametrize(
     ("config", "message"),
     [
-        ({"name": "truncated_normal", "std": 0.0}, "std must be > 0"),
+        ({"name": "truncated_normal", "std": 0.0}, "std must be a positive number"),
         ({"name": "truncated_normal", "low": 0.5, "high": 0.5}, "needs low < high"),
         ({"name": "truncated_normal", "low": -2.0}, r"bounds must lie in \[-1, 1\]"),
         ({"name": "uniform", "radius": -1.0}, "radius must be a number >= 0"),

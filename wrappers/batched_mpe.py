@@ -30,6 +30,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
 from sb3_rmarl.common.state_codec import StateDecoder, StateEncoder
+from sb3_rmarl.common.validation import check_integer
 
 # scenarios whose dynamics, rewards and observations this module reproduces
 BATCHED_SCENARIOS: tuple[str, ...] = ("simple_spread_v3",)
@@ -77,8 +78,7 @@ class BatchedMPEVecEnv(VecEnv):
                 f"BatchedMPEVecEnv cannot simulate {name}; supported scenarios: {', '.join(BATCHED_SCENARIOS)} "
                 "(build the others with make_marl_env(..., batched=False))"
             )
-        if not (isinstance(n_envs, int) and n_envs >= 1):
-            raise ValueError(f"n_envs must be an integer >= 1, got {n_envs!r}")
+        check_integer("n_envs", n_envs, 1)
         for key, default in _UNSUPPORTED_KWARGS.items():
             if (env_kwargs or {}).get(key, default) != default:
                 raise ValueError(

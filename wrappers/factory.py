@@ -14,6 +14,7 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from sb3_rmarl.common.layout import AgentLayout
+from sb3_rmarl.common.validation import check_integer
 
 from .joint_env import MultiAgentJointEnv
 
@@ -134,8 +135,7 @@ def make_marl_env(
         subprocess VecEnv).
     :return: the VecEnv.
     """
-    if n_envs < 1:
-        raise ValueError(f"n_envs must be at least 1, got {n_envs}")
+    check_integer("n_envs", n_envs, 1)
     name = _normalize_env_id(env_id)
     _scenario_kwargs(name, continuous_actions, env_kwargs)  # validate here, not inside a subprocess
     if batched and vec_env_cls is not None:

@@ -8,6 +8,8 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_rmarl.common.validation import check_integer
+
 
 @dataclass
 class TeamEvaluation:
@@ -47,8 +49,7 @@ def evaluate_team(
     :param env: a joint VecEnv (``info["agent_rewards"]`` in every step's info).
     :param seed: reseeds the env (and its action space) first, for reproducible comparisons.
     """
-    if n_episodes < 1:
-        raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
+    check_integer("n_episodes", n_episodes, 1)
     if seed is not None:
         env.seed(seed)
         env.action_space.seed(seed)

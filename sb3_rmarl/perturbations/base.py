@@ -82,8 +82,7 @@ class TruncatedNormal(Perturbation):
         agents: list[str] | None = None,
     ):
         super().__init__(layout, radius, agents)
-        if not std > 0:
-            raise ValueError(f"TruncatedNormal std must be > 0, got {std!r}")
+        check_number("TruncatedNormal std", std, positive=True)
         if not low < high:
             raise ValueError(f"TruncatedNormal needs low < high, got low={low!r}, high={high!r}")
         if low < -1.0 or high > 1.0:

@@ -20,7 +20,7 @@ from typing import Any
 import torch as th
 
 from sb3_rmarl.common.layout import AgentLayout
-from sb3_rmarl.common.validation import check_integer
+from sb3_rmarl.common.validation import check_integer, check_number
 from sb3_rmarl.perturbations.base import Perturbation
 
 OBJECTIVES = ("action", "critic")
@@ -60,8 +60,8 @@ class GradientAttack(Perturbation):
         if objective not in OBJECTIVES:
             raise ValueError(f"Unknown attack objective {objective!r}; valid objectives: {list(OBJECTIVES)}")
         check_integer("attack steps", steps, 1)
-        if step_size is not None and not step_size > 0:
-            raise ValueError(f"attack step_size must be > 0, got {step_size!r}")
+        if step_size is not None:
+            check_number("attack step_size", step_size, positive=True)
         self.objective, self.steps, self.random_start = objective, steps, bool(random_start)
         self.step_size = float(step_size) if step_size is not None else 2.5 / steps
         self.victim = None
