@@ -1,11 +1,12 @@
 """Multi-agent envs packed for SB3: a whole PettingZoo team as one Gymnasium env, VecEnv builders, a batched mpe2
 and a subprocess VecEnv with several envs per process."""
 
+from sb3_rmarl.common.layout import get_agent_layout
+
 from .batched_mpe import BATCHED_SCENARIOS, BatchedMPEVecEnv
 from .factory import (
     COMPETITIVE_SCENARIOS,
     MPE_ENV_IDS,
-    get_agent_layout,
     make_joint_env,
     make_marl_env,
     valid_env_kwargs,

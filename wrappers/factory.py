@@ -13,7 +13,6 @@ import gymnasium as gym
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
-from sb3_rmarl.common.layout import AgentLayout
 from sb3_rmarl.common.validation import check_integer
 
 from .joint_env import MultiAgentJointEnv
@@ -176,26 +175,3 @@ def make_marl_env(
     if batched:
         vec_env.marl_env_spec["batched"] = True  # only then: specs of the other envs stay as they were
     return vec_env
-
-
-def get_agent_layout(env: VecEnv | gym.Env) -> AgentLayout:
-    """Find the :class:`AgentLayout` of an env built by :func:`make_marl_env` / :func:`make_joint_env`.
-
-    :param env: a VecEnv (also through VecEnv wrappers such as ``VecNormalize``) or a Gymnasium env
-        (also through wrappers such as ``Monitor``).
-    :return: the layout (of the first env, for a VecEnv).
-    """
-    layout: Any = None
-    try:
-        if isinstance(env, VecEnv):
-            layout = env.get_attr("agent_layout", indices=[0])[0]
-        elif isinstance(env, gym.Env):
-            layout = env.get_wrapper_attr("agent_layout")
-    except AttributeError:
-        layout = None
-    if not isinstance(layout, AgentLayout):
-        raise ValueError(
-            f"{type(env).__name__} carries no agent layout (attribute 'agent_layout'); "
-            "build the env with sb3_rmarl.wrappers.make_marl_env or make_joint_env"
-        )
-    return layout

@@ -18,7 +18,7 @@ import torch as th
 from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
 from stable_baselines3.common.utils import get_device
 
-from sb3_rmarl.common.layout import AgentLayout
+from sb3_rmarl.common.layout import AgentLayout, get_agent_layout
 from sb3_rmarl.common.save_util import load_checkpoint, save_checkpoint, space_from_json, space_to_json
 
 SelfAlgorithm = TypeVar("SelfAlgorithm", bound="CheckpointMixin")
@@ -111,8 +111,6 @@ class CheckpointMixin:
         observation_space = space_from_json(data["observation_space"])
         action_space = space_from_json(data["action_space"])
         if env is not None:
-            from sb3_rmarl.wrappers import get_agent_layout  # local import: wrappers import the library
-
             env_layout = get_agent_layout(env)
             if env_layout != layout:
                 raise ValueError(f"env team {env_layout.to_dict()} differs from the checkpoint's {layout.to_dict()}")

@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_rmarl.common.layout import get_agent_layout
 from sb3_rmarl.common.validation import check_integer
 
 
@@ -53,8 +54,6 @@ def evaluate_team(
     if seed is not None:
         env.seed(seed)
         env.action_space.seed(seed)
-    from sb3_rmarl.wrappers import get_agent_layout  # local: the wrappers import the library
-
     obs = env.reset()
     n_envs = env.num_envs
     running = np.zeros((n_envs, get_agent_layout(env).n_agents))

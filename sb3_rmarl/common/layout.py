@@ -10,7 +10,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
+from stable_baselines3.common.vec_env import VecEnv
 
 
 @dataclass(frozen=True)
@@ -94,3 +96,26 @@ class AgentLayout:
         if set(data) != expected:
             raise ValueError(f"AgentLayout dict must have exactly the keys {sorted(expected)}, got {sorted(data)}")
         return cls(**data)
+
+
+def get_agent_layout(env: VecEnv | gym.Env) -> AgentLayout:
+    """Find the :class:`AgentLayout` of an env built by :func:`make_marl_env` / :func:`make_joint_env`.
+
+    :param env: a VecEnv (also through VecEnv wrappers such as ``VecNormalize``) or a Gymnasium env
+        (also through wrappers such as ``Monitor``).
+    :return: the layout (of the first env, for a VecEnv).
+    """
+    layout: Any = None
+    try:
+        if isinstance(env, VecEnv):
+            layout = env.get_attr("agent_layout", indices=[0])[0]
+        elif isinstance(env, gym.Env):
+            layout = env.get_wrapper_attr("agent_layout")
+    except AttributeError:
+        layout = None
+    if not isinstance(layout, AgentLayout):
+        raise ValueError(
+            f"{type(env).__name__} carries no agent layout (attribute 'agent_layout'); "
+            "build the env with sb3_rmarl.wrappers.make_marl_env or make_joint_env"
+        )
+    return layout

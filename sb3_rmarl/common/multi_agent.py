@@ -19,7 +19,7 @@ from stable_baselines3.common.logger import Logger
 
 from sb3_rmarl.common.batched import activation_name
 from sb3_rmarl.common.checkpointing import noise_to_json, require_json
-from sb3_rmarl.common.layout import AgentLayout
+from sb3_rmarl.common.layout import AgentLayout, get_agent_layout
 from sb3_rmarl.perturbations import GradientAttack, LearnedAdversary, Perturbation, make_perturbation
 
 
@@ -77,7 +77,7 @@ class MultiAgentMixin:
 
         Runs before SB3's own checks, which are bare asserts: a plain gym env gets a clear ValueError.
         """
-        from sb3_rmarl.wrappers import get_agent_layout, make_marl_env  # local: wrappers import the library
+        from sb3_rmarl.wrappers import make_marl_env  # local: wrappers import the library
 
         if isinstance(env, str):
             env = make_marl_env(env, seed=seed)
