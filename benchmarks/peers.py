@@ -36,13 +36,13 @@ import numpy as np
 import stable_baselines3
 import supersuit as ss
 import torch as th
-from mpe2 import simple_spread_v3
 from stable_baselines3 import TD3
 from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.utils import set_random_seed
 
 from sb3_rmarl import MADDPG, RMARL
 from sb3_rmarl.wrappers import make_marl_env
+from sb3_rmarl.wrappers.factory import scenario_module
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results"
@@ -82,7 +82,7 @@ def supersuit_vec_env():
 
     :return: the SB3 VecEnv and its number of agents.
     """
-    env = simple_spread_v3.parallel_env(continuous_actions=True)
+    env = scenario_module("simple_spread_v3").parallel_env(continuous_actions=True)
     env = ss.pad_action_space_v0(ss.pad_observations_v0(env))  # no-ops here: all agents alike
     venv = ss.concat_vec_envs_v1(ss.pettingzoo_env_to_vec_env_v1(env), 1, num_cpus=0, base_class="stable_baselines3")
     return venv, venv.num_envs

@@ -107,11 +107,9 @@ def timed_learn(algo, steps: int, learning_starts: int, device: str) -> dict[str
 
 def env_layers(steps: int = 3_000) -> dict[str, float]:
     """Median microseconds of one step of each layer of the env stack (random continuous actions)."""
-    from mpe2 import simple_spread_v3
+    from sb3_rmarl.wrappers.factory import make_joint_env, scenario_module
 
-    from sb3_rmarl.wrappers.factory import make_joint_env
-
-    parallel = simple_spread_v3.parallel_env(continuous_actions=True)
+    parallel = scenario_module("simple_spread_v3").parallel_env(continuous_actions=True)
     parallel.reset(seed=0)
     joint = make_joint_env("simple_spread_v3")
     joint.reset(seed=0)

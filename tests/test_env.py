@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib
 import warnings
 
 import gymnasium as gym
@@ -14,6 +13,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMoni
 
 from sb3_rmarl.common.layout import AgentLayout
 from sb3_rmarl.wrappers import MPE_ENV_IDS, MultiAgentJointEnv, get_agent_layout, make_joint_env, make_marl_env
+from sb3_rmarl.wrappers.factory import RENAMED_IN_MPE2_1_2, scenario_module
 
 # check_env warnings that are expected for this design: the observation is 2-D ([n_agents, max_obs_dim],
 # read by the package's own policies), and mpe2's continuous actions live in [0, 1] (SB3 rescales actions
@@ -22,7 +22,7 @@ EXPECTED_CHECK_ENV_WARNINGS = ("unconventional shape", "symmetric and normalized
 
 
 def raw_parallel_env(env_id: str, continuous_actions: bool, **kwargs):
-    return importlib.import_module(f"mpe2.{env_id}").parallel_env(continuous_actions=continuous_actions, **kwargs)
+    return scenario_module(env_id).parallel_env(continuous_actions=continuous_actions, **kwargs)
 
 
 def random_actions(env: MultiAgentJointEnv, n_steps: int, seed: int) -> list[np.ndarray]:
@@ -33,7 +33,8 @@ def random_actions(env: MultiAgentJointEnv, n_steps: int, seed: int) -> list[np.
 def test_env_ids_match_mpe2_registry():
     from mpe2.all_modules import mpe_environments
 
-    assert sorted(MPE_ENV_IDS) == sorted(key.removeprefix("mpe/") for key in mpe_environments)
+    installed = {key.removeprefix("mpe/") for key in mpe_environments}
+    assert {env_id if env_id in installed else RENAMED_IN_MPE2_1_2[env_id] for env_id in MPE_ENV_IDS} == installed
 
 
 @pytest.mark.parametrize("continuous_actions", [True, False], ids=["continuous", "discrete"])

@@ -53,9 +53,32 @@ def _normalize_env_id(env_id: str) -> str:
     return name
 
 
+# mpe2 1.2 gave four scenarios new version numbers with the same episodes for the default options (the
+# recorded episodes of tests/test_env.py replay bit for bit); the paper's ids stay the names used here
+RENAMED_IN_MPE2_1_2: dict[str, str] = {
+    "simple_formation_v1": "simple_formation_v2",
+    "simple_line_v1": "simple_line_v2",
+    "simple_spread_v3": "simple_spread_v4",
+    "simple_tag_v3": "simple_tag_v4",
+}
+
+
 @cache
 def _scenario_module(name: str) -> ModuleType:
-    return importlib.import_module(f"mpe2.{name}")
+    try:
+        return importlib.import_module(f"mpe2.{name}")
+    except ModuleNotFoundError as error:
+        if error.name != f"mpe2.{name}" or name not in RENAMED_IN_MPE2_1_2:
+            raise
+        return importlib.import_module(f"mpe2.{RENAMED_IN_MPE2_1_2[name]}")
+
+
+def scenario_module(env_id: str) -> ModuleType:
+    """The installed mpe2's module of a scenario (on mpe2 >= 1.2 the renamed module of a paper id).
+
+    :param env_id: mpe2 scenario id, e.g. ``"simple_spread_v3"`` or ``"mpe/simple_spread_v3"``.
+    """
+    return _scenario_module(_normalize_env_id(env_id))
 
 
 def valid_env_kwargs(env_id: str) -> tuple[str, ...]:
