@@ -253,6 +253,10 @@ def test_whole_updates_equal_autograd(settings):
         model.train(4, 128)
         models[backend] = model
     assert [len(optimizers["autograd"][name].recorded) for name in ("critic", "actor", "adversary")] == [4, 16, 16]
+    for optimizer in optimizers["autograd"].values():  # every step clipped (to 1e-5 / (1 + 1e-6 / norm))
+        for gradients in optimizer.recorded:
+            norms = th.stack([gradient.flatten(1).pow(2).sum(1) for gradient in gradients]).sum(0).sqrt()
+            assert bool(((norms > 0.95e-5) & (norms < 1.0001e-5)).all()), norms
     assert_same_gradients(optimizers["autograd"], optimizers["fused"], batch_size=128)
     reference, fused = models["autograd"].policy.state_dict(), models["fused"].policy.state_dict()
     assert reference.keys() == fused.keys()

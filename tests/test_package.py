@@ -55,6 +55,8 @@ def test_every_package_folder_is_listed_in_pyproject():
 
 
 def test_the_zoo_hyperparameters_ship_as_package_data():
+    """Run against a wheel (``make test-newest``), the zoo reads every YAML file of the source tree from the
+    installed package."""
     config = tomllib.loads((ROOT / "pyproject.toml").read_text())
     assert config["tool"]["setuptools"]["package-data"] == {"sb3_rmarl.zoo.hyperparams": ["*.yml"]}
     from sb3_rmarl.zoo.config import HYPERPARAMS_DIR

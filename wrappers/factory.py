@@ -54,7 +54,8 @@ def _normalize_env_id(env_id: str) -> str:
 
 
 # mpe2 1.2 gave four scenarios new version numbers with the same episodes for the default options (the
-# recorded episodes of tests/test_env.py replay bit for bit); the paper's ids stay the names used here
+# episodes recorded on mpe2 1.1.1 in tests/test_mpe2_releases.py replay bit for bit); the paper's ids stay the
+# names used here
 RENAMED_IN_MPE2_1_2: dict[str, str] = {
     "simple_formation_v1": "simple_formation_v2",
     "simple_line_v1": "simple_line_v2",

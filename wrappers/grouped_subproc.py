@@ -170,10 +170,9 @@ class GroupedSubprocVecEnv(VecEnv):
             raise ValueError("GroupedSubprocVecEnv needs at least one env function, got none")
         if n_workers is None:
             n_workers = min(n_envs, os.cpu_count() or 1)
-        check_integer("n_workers", n_workers)
+        n_workers = check_integer("n_workers", n_workers)  # a plain int: a NumPy integer would leak into groups
         if not 1 <= n_workers <= n_envs:
             raise ValueError(f"n_workers must be between 1 and the number of envs ({n_envs}), got {n_workers}")
-        n_workers = int(n_workers)  # a NumPy integer would leak into groups and messages
         if start_method is None:
             # fork is not thread safe (SB3 issue #217): forkserver where there is one, as SubprocVecEnv
             start_method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
