@@ -42,7 +42,7 @@ from stable_baselines3.common.utils import set_random_seed
 
 from sb3_rmarl import MADDPG, RMARL
 from sb3_rmarl.wrappers import make_marl_env
-from sb3_rmarl.wrappers.factory import scenario_module
+from sb3_rmarl.wrappers.mpe import scenario_module
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results"

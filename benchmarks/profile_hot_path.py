@@ -107,7 +107,7 @@ def timed_learn(algo, steps: int, learning_starts: int, device: str) -> dict[str
 
 def env_layers(steps: int = 3_000) -> dict[str, float]:
     """Median microseconds of one step of each layer of the env stack (random continuous actions)."""
-    from sb3_rmarl.wrappers.factory import make_joint_env, scenario_module
+    from sb3_rmarl.wrappers.mpe import make_joint_env, scenario_module
 
     parallel = scenario_module("simple_spread_v3").parallel_env(continuous_actions=True)
     parallel.reset(seed=0)

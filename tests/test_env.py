@@ -13,7 +13,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMoni
 
 from sb3_rmarl.common.layout import AgentLayout
 from sb3_rmarl.wrappers import MPE_ENV_IDS, MultiAgentJointEnv, get_agent_layout, make_joint_env, make_marl_env
-from sb3_rmarl.wrappers.factory import RENAMED_IN_MPE2_1_2, scenario_module
+from sb3_rmarl.wrappers.mpe import RENAMED_IN_MPE2_1_2, scenario_module
 
 # check_env warnings that are expected for this design: the observation is 2-D ([n_agents, max_obs_dim],
 # read by the package's own policies), and mpe2's continuous actions live in [0, 1] (SB3 rescales actions

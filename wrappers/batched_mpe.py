@@ -13,7 +13,11 @@ positions from its own generator, built as gymnasium builds mpe2's ``np_random``
 repeats mpe2's float64 operations in mpe2's order (force accumulation order included), so with the
 same seed and actions the trajectories are bit-identical to the ``DummyVecEnv`` of ``make_marl_env``.
 
-Only the scenarios in :data:`BATCHED_SCENARIOS` are simulated; others are refused at construction.
+This module runs what mpe2's scenarios share: actions to forces and utterances, contact forces between
+colliding agents, integration, resets of the positions, time limits, Monitor, run states. What one
+scenario adds (its goal, rewards, observations, success) is a
+:class:`~sb3_rmarl.wrappers.batched_scenarios.BatchedScenario`; the scenarios in
+:data:`BATCHED_SCENARIOS` have one, others are refused at construction.
 """
 
 from __future__ import annotations
@@ -32,32 +36,29 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvS
 from sb3_rmarl.common.state_codec import StateDecoder, StateEncoder
 from sb3_rmarl.common.validation import check_integer
 
+from .batched_scenarios import BATCHED_SCENARIO_CLASSES, BatchedScenario, ParticleWorld, distance, other_agents
+from .mpe import env_kwarg_defaults, make_joint_env, normalize_env_id, scenario_kwargs
+
 # scenarios whose dynamics, rewards and observations this module reproduces
-BATCHED_SCENARIOS: tuple[str, ...] = ("simple_spread_v3",)
-# simple_spread keyword arguments whose non-default values change what is simulated, with the default
-_UNSUPPORTED_KWARGS: dict[str, Any] = {
-    "render_mode": None,
-    "benchmark_data": False,
-    "curriculum": False,
-    "num_agent_neighbors": None,
-    "num_landmark_neighbors": None,
-}
+BATCHED_SCENARIOS: tuple[str, ...] = tuple(BATCHED_SCENARIO_CLASSES)
 # SB3 Monitor methods answered per env through env_method
 _MONITOR_METHODS = ("get_episode_rewards", "get_episode_lengths", "get_episode_times", "get_total_steps")
 _STATE_KIND = "batched_mpe"
+# mpe2's movement action: [no-op, -x, +x, -y, +y] (dim_p * 2 + 1 entries)
+_MOVE_DIM = 5
 
 
 class BatchedMPEVecEnv(VecEnv):
-    """``n_envs`` mpe2 ``simple_spread_v3`` envs stepped together as NumPy arrays (see module doc).
+    """``n_envs`` envs of one mpe2 scenario stepped together as NumPy arrays (see module doc).
 
     Prefer :func:`~sb3_rmarl.wrappers.make_marl_env` with ``batched=True``, which also seeds it.
 
     :param env_id: mpe2 scenario id; one of :data:`BATCHED_SCENARIOS` (``"mpe/"`` prefix allowed).
     :param n_envs: number of envs.
     :param continuous_actions: Box actions in [0, 1] if True, else one discrete choice per agent.
-    :param env_kwargs: the scenario's keyword arguments (``N``, ``local_ratio``, ``max_cycles``,
-        ``terminate_on_success``, ``dynamic_rescaling``); rendering, benchmark data, curriculum and
-        partial observability are refused.
+    :param env_kwargs: the scenario's keyword arguments; those that change what is simulated beyond what
+        the scenario's :class:`~sb3_rmarl.wrappers.batched_scenarios.BatchedScenario` models (rendering,
+        benchmark data, curriculum, partial observability ...) are refused unless at mpe2's default.
     :param monitor: behave as if each env were wrapped in SB3's ``Monitor`` (``info["episode"]``,
         ``env_is_wrapped(Monitor)``, ``env_method("get_episode_rewards")``...).
     """
@@ -70,26 +71,27 @@ class BatchedMPEVecEnv(VecEnv):
         env_kwargs: dict[str, Any] | None = None,
         monitor: bool = True,
     ) -> None:
-        from .factory import _normalize_env_id, make_joint_env  # local: the factory imports this module lazily
-
-        name = _normalize_env_id(env_id)
-        if name not in BATCHED_SCENARIOS:
+        name = normalize_env_id(env_id)
+        if name not in BATCHED_SCENARIO_CLASSES:
             raise ValueError(
                 f"BatchedMPEVecEnv cannot simulate {name}; supported scenarios: {', '.join(BATCHED_SCENARIOS)} "
                 "(build the others with make_marl_env(..., batched=False))"
             )
         check_integer("n_envs", n_envs, 1)
-        for key, default in _UNSUPPORTED_KWARGS.items():
-            if (env_kwargs or {}).get(key, default) != default:
+        scenario_class = BATCHED_SCENARIO_CLASSES[name]
+        scenario_kwargs(name, continuous_actions, env_kwargs)  # unknown keywords first, in make_joint_env's words
+        defaults = env_kwarg_defaults(name)
+        for key, value in (env_kwargs or {}).items():
+            if key not in scenario_class.modeled_kwargs and value != defaults[key]:
                 raise ValueError(
-                    f"BatchedMPEVecEnv does not support env_kwargs[{key!r}]={env_kwargs[key]!r} "
-                    f"(only {default!r}); build this env with make_marl_env(..., batched=False)"
+                    f"BatchedMPEVecEnv does not support env_kwargs[{key!r}]={value!r} for {name} "
+                    f"(only {defaults[key]!r}); build this env with make_marl_env(..., batched=False)"
                 )
         # One real mpe2 env, built exactly as make_marl_env builds each of its envs, gives the spaces,
         # the agent layout and the world's constants: read from mpe2, not copied from its source.
         template = make_joint_env(name, continuous_actions, env_kwargs)
         try:
-            self._read_template(template)
+            self._scenario = self._read_template(template, scenario_class)
         finally:
             template.close()
         self.env_id = name
@@ -100,9 +102,13 @@ class BatchedMPEVecEnv(VecEnv):
         self.metadata = template.metadata
 
         n_agents, n_landmarks = self._n_agents, self._n_landmarks
-        self._agent_pos = np.zeros((n_envs, n_agents, 2))
-        self._agent_vel = np.zeros((n_envs, n_agents, 2))
-        self._landmark_pos = np.zeros((n_envs, n_landmarks, 2))
+        self._world = ParticleWorld(
+            agent_pos=np.zeros((n_envs, n_agents, 2)),
+            agent_vel=np.zeros((n_envs, n_agents, 2)),
+            landmark_pos=np.zeros((n_envs, n_landmarks, 2)),
+            comm=np.zeros((n_envs, n_agents, self._dim_c)),
+            goal=np.zeros(n_envs, dtype=np.int64),
+        )
         self._steps = np.zeros(n_envs, dtype=np.int64)
         # each env's np_random as mpe2 creates it at construction (replaced by seeded ones at reset)
         self._rngs = [seeding.np_random(None)[0] for _ in range(n_envs)]
@@ -117,52 +123,65 @@ class BatchedMPEVecEnv(VecEnv):
         self._episode_times: list[list[float]] = [[] for _ in range(n_envs)]
 
     # ----- what the scenario is ----------------------------------------------------------------------
-    def _read_template(self, template: Any) -> None:
+    def _read_template(self, template: Any, scenario_class: type[BatchedScenario]) -> BatchedScenario:
         """Take the world's constants from a real mpe2 env; refuse a world this module does not model."""
         raw = template.parallel_env.unwrapped
-        world, scenario = raw.world, raw.scenario
+        world = raw.world
         agents, landmarks = list(world.agents), list(world.landmarks)
-        problems = []
+        layout = template.agent_layout
+        scenario = scenario_class(raw, layout.max_obs_dim)
+        problems = list(scenario.problems)
         if world.dim_p != 2:
             problems.append(f"dim_p={world.dim_p}")
         for agent in agents:
-            if not (agent.movable and agent.silent and agent.collide) or agent.action_callback is not None:
-                problems.append(f"{agent.name} is not a movable, silent, colliding, policy-driven agent")
-            if agent.u_noise or agent.max_speed is not None:
-                problems.append(f"{agent.name} has motor noise or a maximum speed")
+            if agent.action_callback is not None or agent.u_noise or agent.c_noise or agent.max_speed is not None:
+                problems.append(f"{agent.name} is scripted, has motor or communication noise or a maximum speed")
+            if agent.collide and not agent.movable:
+                problems.append(f"{agent.name} collides but does not move")
         for landmark in landmarks:
             if landmark.movable or landmark.collide:
                 problems.append(f"{landmark.name} moves or collides")
-        if raw.local_ratio is None or getattr(scenario, "curriculum", False):
-            problems.append("no local_ratio or a curriculum")
+        if layout.obs_dims != scenario.obs_dims():
+            problems.append(f"observations of {layout.obs_dims}, expected {scenario.obs_dims()}")
+        self._dim_c = int(world.dim_c)
+        movable = np.array([bool(agent.movable) for agent in agents])
+        speaks = np.array([not agent.silent for agent in agents])
+        if raw.continuous_actions:
+            expected = tuple(int(_MOVE_DIM * m + self._dim_c * s) for m, s in zip(movable, speaks))
+        else:
+            expected = tuple(int((_MOVE_DIM if m else 1) * (self._dim_c if s else 1)) for m, s in zip(movable, speaks))
+        if layout.act_dims != expected:
+            problems.append(f"actions of {layout.act_dims}, expected {expected}")
         if problems:
             raise ValueError(f"BatchedMPEVecEnv does not model this mpe2 world: {'; '.join(problems)}")
 
-        self._n_agents, self._n_landmarks, self._dim_c = len(agents), len(landmarks), int(world.dim_c)
+        self._n_agents, self._n_landmarks = len(agents), len(landmarks)
         self.max_cycles = int(raw.max_cycles)
         self._continuous = bool(raw.continuous_actions)
-        self._local_ratio = float(raw.local_ratio)
-        self._terminate_on_success = bool(scenario.terminate_on_success)
-        self._capture_radius = float(scenario.CAPTURE_RADIUS)
+        self._draws_goal = scenario.draws_goal
         self._dt, self._damping = float(world.dt), float(world.damping)
         self._contact_force, self._contact_margin = float(world.contact_force), float(world.contact_margin)
+        # every agent moving is the common case: a slice keeps the physics in place, without index copies
+        self._movable = slice(None) if movable.all() else np.flatnonzero(movable)
+        self._all_movable = bool(movable.all())
+        self._moves = movable
+        self._speakers = np.flatnonzero(speaks)
+        # a speaking agent's utterance follows its movement entries in a continuous action
+        self._comm_offset = np.where(movable[self._speakers], _MOVE_DIM, 0)
         # mpe2's _set_action: sensitivity 5.0 unless the agent has its own acceleration
         self._sensitivity = np.array([5.0 if agent.accel is None else float(agent.accel) for agent in agents])
         self._mass = np.array([float(agent.mass) for agent in agents])
-        # others[i] = the other agents in index order: the order mpe2 visits collision pairs and observes
-        n = self._n_agents
-        self._others = np.array([[j for j in range(n) if j != i] for i in range(n)], dtype=np.int64).reshape(n, n - 1)
+        # contact forces act between colliding agents; mpe2 visits the pairs in index order
+        colliders = np.flatnonzero([bool(agent.collide) for agent in agents])
+        self._colliders = slice(None) if len(colliders) == len(agents) else colliders
+        self._collider_others = colliders[other_agents(len(colliders))] if len(colliders) > 1 else None
         sizes = np.array([float(agent.size) for agent in agents])
-        self._dist_min = sizes[:, None] + sizes[self._others]  # entity_a.size + entity_b.size, per pair
+        if self._collider_others is not None:
+            self._dist_min = sizes[colliders, None] + sizes[self._collider_others]
         # fixed per step: cached (the layout builds new arrays at every call)
-        self._real_actions = template.agent_layout.act_mask().astype(bool)
-        self._n_choices = np.asarray(template.agent_layout.act_dims, dtype=np.int64)
-        obs_dim = 4 + 2 * len(landmarks) + (2 + self._dim_c) * (n - 1)
-        if template.agent_layout.obs_dims != (obs_dim,) * n:
-            raise ValueError(
-                f"BatchedMPEVecEnv does not model this mpe2 world: observations of {template.agent_layout.obs_dims}, "
-                f"expected {obs_dim} each"
-            )
+        self._real_actions = layout.act_mask().astype(bool)
+        self._n_choices = np.asarray(layout.act_dims, dtype=np.int64)
+        return scenario
 
     # ----- SB3 VecEnv API ------------------------------------------------------------------------
     def reset(self) -> np.ndarray:
@@ -191,41 +210,43 @@ class BatchedMPEVecEnv(VecEnv):
     def step_wait(self) -> VecEnvStepReturn:
         if self._needs_reset or self._actions is None:
             raise RuntimeError("step() called before reset(): call reset() first")
-        forces = self._action_forces(self._actions)
+        forces = self._act(self._actions)
         self._actions = None
-        pos, vel = self._agent_pos, self._agent_vel
-        n_others = self._n_agents - 1
+        world = self._world
+        pos, vel = world.agent_pos, world.agent_vel
 
-        # mpe2 World.apply_environment_force: a soft contact force between every pair of agents
-        # (landmarks do not collide), added to agent i's force in the order j = 0, 1, ... (j != i).
-        if n_others:
+        # mpe2 World.apply_environment_force: a soft contact force between every pair of colliding
+        # agents (landmarks do not collide), added to agent i's force in the order j = 0, 1, ... (j != i).
+        if self._collider_others is not None:
+            colliders = self._colliders
             # mpe2 computes each pair (a < b) once and gives b the negated force; p_b - p_a is exactly
             # -(p_a - p_b) and the products keep the sign, so every ordered pair gets its own formula
-            delta = pos[:, :, None, :] - pos[:, self._others]  # p_i - p_j, [n_envs, n, n - 1, 2]
-            # np.sqrt(np.sum(np.square(delta))) of a 2-vector is sqrt(dx * dx + dy * dy), bit for bit
-            dist = np.sqrt(delta[..., 0] * delta[..., 0] + delta[..., 1] * delta[..., 1])
+            delta = pos[:, colliders, None, :] - pos[:, self._collider_others]  # p_i - p_j
+            dist = distance(delta)
             k = self._contact_margin
             penetration = np.logaddexp(0.0, -(dist - self._dist_min) / k) * k
             contact = self._contact_force * delta / dist[..., None] * penetration[..., None]
-            for m in range(n_others):
-                forces = contact[:, :, m] + forces
+            for m in range(contact.shape[2]):
+                forces[:, colliders] = contact[:, :, m] + forces[:, colliders]
         # mpe2 World.integrate_state (agents are the only movable entities)
-        pos += vel * self._dt
-        vel *= 1 - self._damping
-        vel += (forces / self._mass[:, None]) * self._dt
+        if self._all_movable:
+            pos += vel * self._dt
+            vel *= 1 - self._damping
+            vel += (forces / self._mass[:, None]) * self._dt
+        else:
+            moving = self._movable
+            pos[:, moving] += vel[:, moving] * self._dt
+            vel[:, moving] *= 1 - self._damping
+            vel[:, moving] += (forces[:, moving] / self._mass[moving, None]) * self._dt
         self._steps += 1
         self._total_steps += 1
 
-        rel_landmarks, rel_others = self._relative_positions(pos, self._landmark_pos)
-        agent_rewards = self._rewards(rel_landmarks, rel_others)
+        agent_rewards, obs, success = self._scenario.evaluate(world)
         team_rewards = agent_rewards.sum(axis=1)  # the joint env's float(agent_rewards.sum())
-        obs = self._observation(vel, pos, rel_landmarks, rel_others)
 
         truncated = self._steps >= self.max_cycles
         # mpe2 checks the time limit first: an episode that succeeds at its last step is truncated
-        terminated = np.zeros_like(truncated)
-        if self._terminate_on_success:
-            terminated = ~truncated & self._success(rel_landmarks)
+        terminated = np.zeros_like(truncated) if success is None else ~truncated & success
         dones = terminated | truncated
         env_axis = np.arange(self.num_envs)
         self._episode_rewards[self._steps - 1, env_axis] = team_rewards
@@ -289,18 +310,23 @@ class BatchedMPEVecEnv(VecEnv):
     # ----- mpe2, vectorised --------------------------------------------------------------------------
     def _reset_envs(self, envs: np.ndarray) -> None:
         """mpe2 ``reset_world`` (and Monitor's reset) for the given envs."""
-        n_agents = self._n_agents
+        n_agents, world = self._n_agents, self._world
         for index in envs.tolist():
-            # simple_spread draws uniform(-1, 1, 2) for every agent, then every landmark: one call
+            rng = self._rngs[index]
+            if self._draws_goal:
+                world.goal[index] = int(rng.integers(self._n_landmarks))
+            # reset_world draws uniform(-1, 1, 2) for every agent, then every landmark: one call
             # drawing them all in that order consumes the generator identically
-            draws = self._rngs[index].uniform(-1, +1, (n_agents + self._n_landmarks, 2))
-            self._agent_pos[index] = draws[:n_agents]
-            self._landmark_pos[index] = draws[n_agents:]
-        self._agent_vel[envs] = 0.0
+            draws = rng.uniform(-1, +1, (n_agents + self._n_landmarks, 2))
+            world.agent_pos[index] = draws[:n_agents]
+            world.landmark_pos[index] = draws[n_agents:]
+        world.agent_vel[envs] = 0.0
+        world.comm[envs] = 0.0
         self._steps[envs] = 0
 
-    def _action_forces(self, actions: Any) -> np.ndarray:
-        """Check the joint actions like ``MultiAgentJointEnv`` and map them to forces like mpe2's ``_set_action``."""
+    def _act(self, actions: Any) -> np.ndarray:
+        """Check the joint actions like ``MultiAgentJointEnv``, set the utterances and return the forces
+        ``[n_envs, n_agents, 2]``, as mpe2's ``_set_action`` and ``update_agent_state`` do."""
         actions = np.asarray(actions)
         expected = (self.num_envs, *self.action_space.shape)
         if actions.shape != expected:
@@ -308,6 +334,7 @@ class BatchedMPEVecEnv(VecEnv):
         if actions.dtype.kind not in "iuf":  # integers and floats, what MultiAgentJointEnv accepts
             raise ValueError(f"actions must hold real numbers, got dtype {actions.dtype}")
         forces = np.zeros((self.num_envs, self._n_agents, 2))
+        speakers = self._speakers
         if self._continuous:
             actions = actions.astype(np.float32)
             if not np.isfinite(actions[:, self._real_actions]).all():
@@ -315,8 +342,12 @@ class BatchedMPEVecEnv(VecEnv):
             # the joint env clips quietly (float32, as its Box); mpe2 then takes [no-op, -x, +x, -y, +y]
             # and subtracts in float32, before adding to its float64 zeros
             actions = np.clip(actions, self.action_space.low, self.action_space.high)
-            forces[..., 0] += actions[..., 2] - actions[..., 1]
-            forces[..., 1] += actions[..., 4] - actions[..., 3]
+            moving = self._movable
+            forces[:, moving, 0] += actions[:, moving, 2] - actions[:, moving, 1]
+            forces[:, moving, 1] += actions[:, moving, 4] - actions[:, moving, 3]
+            # an utterance is the (clipped, float32) entries after the movement ones, as they are
+            for speaker, offset in zip(speakers.tolist(), self._comm_offset.tolist()):
+                self._world.comm[:, speaker] = actions[:, speaker, offset : offset + self._dim_c]
         else:
             if actions.dtype.kind == "f" and not np.all(np.isfinite(actions) & (actions == np.round(actions))):
                 raise ValueError("discrete actions must hold whole numbers")
@@ -325,53 +356,21 @@ class BatchedMPEVecEnv(VecEnv):
                 raise ValueError(
                     f"discrete actions out of range (valid choices: 0 .. n-1 with n = {self._n_choices.tolist()})"
                 )
+            # a moving agent that speaks chooses movement * utterance: movement = choice % 5, the rest // 5
+            movement = np.where(self._moves, choices % _MOVE_DIM, 0)
             # mpe2: 1 -> -x, 2 -> +x, 3 -> -y, 4 -> +y, 0 -> no move
-            forces[..., 0] = np.where(choices == 1, -1.0, np.where(choices == 2, 1.0, 0.0))
-            forces[..., 1] = np.where(choices == 3, -1.0, np.where(choices == 4, 1.0, 0.0))
+            forces[..., 0] = np.where(movement == 1, -1.0, np.where(movement == 2, 1.0, 0.0))
+            forces[..., 1] = np.where(movement == 3, -1.0, np.where(movement == 4, 1.0, 0.0))
+            if len(speakers):
+                said = np.where(self._moves[speakers], choices[:, speakers] // _MOVE_DIM, choices[:, speakers])
+                utterance = np.zeros((self.num_envs, len(speakers), self._dim_c))
+                np.put_along_axis(utterance, said[..., None], 1.0, axis=2)
+                self._world.comm[:, speakers] = utterance
         forces *= self._sensitivity[:, None]
         return forces
 
-    def _relative_positions(self, pos: np.ndarray, landmarks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """What the observations hold: landmark - agent ``[n_envs, n, n_landmarks, 2]`` and other agent -
-        agent ``[n_envs, n, n - 1, 2]`` (the others in index order)."""
-        return landmarks[:, None, :, :] - pos[:, :, None, :], pos[:, self._others] - pos[:, :, None, :]
-
-    def _rewards(self, rel_landmarks: np.ndarray, rel_others: np.ndarray) -> np.ndarray:
-        """Per-agent rewards ``[n_envs, n_agents]`` (float64), as mpe2 combines simple_spread's."""
-        # |d| is sqrt(dx^2 + dy^2) whatever the sign of d, so these are mpe2's distances bit for bit
-        landmark_dist = np.sqrt(rel_landmarks[..., 0] ** 2 + rel_landmarks[..., 1] ** 2)
-        nearest = landmark_dist.min(axis=1)  # [n_envs, n_landmarks]
-        global_reward = np.zeros(self.num_envs)
-        for landmark in range(self._n_landmarks):  # mpe2 subtracts landmark by landmark
-            global_reward = global_reward - nearest[:, landmark]
-        other_dist = np.sqrt(rel_others[..., 0] ** 2 + rel_others[..., 1] ** 2)
-        collisions = (other_dist < self._dist_min).sum(axis=2)
-        agent_reward = 0.0 - collisions  # rew = 0; rew -= 1.0 per collision: whole numbers, exact
-        ratio = self._local_ratio
-        return global_reward[:, None] * (1 - ratio) + agent_reward * ratio
-
-    def _success(self, rel_landmarks: np.ndarray) -> np.ndarray:
-        """simple_spread ``is_terminal``: every landmark has an agent within the capture radius."""
-        dist = np.sqrt(rel_landmarks[..., 0] ** 2 + rel_landmarks[..., 1] ** 2)
-        return (dist.min(axis=1) < self._capture_radius).all(axis=1)
-
-    def _observation(
-        self, vel: np.ndarray, pos: np.ndarray, rel_landmarks: np.ndarray, rel_others: np.ndarray
-    ) -> np.ndarray:
-        """simple_spread's observation per agent, cast to float32 as mpe2's ``observe`` does."""
-        n_envs, n_agents = pos.shape[:2]
-        obs = np.zeros((n_envs, *self.observation_space.shape), dtype=np.float32)
-        # [p_vel, p_pos, landmark - agent ..., other - agent ..., other's communication (zeros: silent)]
-        obs[..., 0:2] = vel
-        obs[..., 2:4] = pos
-        end = 4 + 2 * self._n_landmarks
-        obs[..., 4:end] = rel_landmarks.reshape(n_envs, n_agents, -1)
-        obs[..., end : end + 2 * (n_agents - 1)] = rel_others.reshape(n_envs, n_agents, -1)
-        return obs
-
     def _observe(self, envs: np.ndarray) -> np.ndarray:
-        pos, landmarks = self._agent_pos[envs], self._landmark_pos[envs]
-        return self._observation(self._agent_vel[envs], pos, *self._relative_positions(pos, landmarks))
+        return self._scenario.observe(self._world.subset(envs))
 
     # ----- Monitor and info bookkeeping -------------------------------------------------------------
     def _agent_infos(self) -> list[dict[str, Any]]:
@@ -405,9 +404,7 @@ class BatchedMPEVecEnv(VecEnv):
             "seeds": encoder.encode(list(self._seeds), "VecEnv seeds"),
             "options": encoder.encode(list(self._options), "VecEnv reset options"),
             "needs_reset": self._needs_reset,
-            "agent_pos": encoder.encode(self._agent_pos, "agent positions"),
-            "agent_vel": encoder.encode(self._agent_vel, "agent velocities"),
-            "landmark_pos": encoder.encode(self._landmark_pos, "landmark positions"),
+            **{key: encoder.encode(getattr(self._world, key), what) for key, what in self._world_arrays()},
             "steps": encoder.encode(self._steps, "step counters"),
             "rngs": [encoder.encode(rng, f"env {index} np_random") for index, rng in enumerate(self._rngs)],
             "action_space": encoder.encode(self.action_space._np_random, "action space random generator"),
@@ -427,6 +424,15 @@ class BatchedMPEVecEnv(VecEnv):
             },
         }
 
+    def _world_arrays(self) -> list[tuple[str, str]]:
+        """The world's arrays a run state holds: utterances and goals only where the scenario has them."""
+        arrays = [("agent_pos", "agent positions"), ("agent_vel", "agent velocities"), ("landmark_pos", "landmarks")]
+        if len(self._speakers):
+            arrays.append(("comm", "utterances"))
+        if self._draws_goal:
+            arrays.append(("goal", "goal landmarks"))
+        return arrays
+
     def set_state(self, state: dict[str, Any], decoder: StateDecoder) -> None:
         """Put this env (built with the same arguments as the saved one) in the state :meth:`get_state` gave."""
         if not isinstance(state, dict) or state.get("kind") != _STATE_KIND:
@@ -445,13 +451,11 @@ class BatchedMPEVecEnv(VecEnv):
         self._seeds = decoder.decode(state["seeds"], "VecEnv seeds")
         self._options = decoder.decode(state["options"], "VecEnv reset options")
         self._needs_reset = bool(state["needs_reset"])
-        for key, attribute in (
-            ("agent_pos", "_agent_pos"),
-            ("agent_vel", "_agent_vel"),
-            ("landmark_pos", "_landmark_pos"),
-            ("steps", "_steps"),
-        ):
-            setattr(self, attribute, array(key, state[key], getattr(self, attribute)))
+        for key, _ in self._world_arrays():
+            if key not in state:
+                raise ValueError(f"run state {decoder.source!r} has no {key} of the batched world")
+            setattr(self._world, key, array(key, state[key], getattr(self._world, key)))
+        self._steps = array("steps", state["steps"], self._steps)
         if len(state["rngs"]) != self.num_envs:
             raise ValueError(f"run state {decoder.source!r}: {len(state['rngs'])} generators for {self.num_envs} envs")
         self._rngs = [decoder.decode(rng, f"env {index} np_random") for index, rng in enumerate(state["rngs"])]

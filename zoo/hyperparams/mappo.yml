@@ -40,15 +40,18 @@ simple_line_v1:
 
 simple_push_v3:  # competitive: only with every agent on the team-sum reward
   team_reward: true
+  batched_env: true  # the same episodes as mpe2's env, stepped as NumPy arrays (wrappers/batched_mpe.py)
 
 simple_reference_v3:
   n_timesteps: 1000000
 
 simple_speaker_listener_v4:
   n_timesteps: 1000000
+  batched_env: true  # the same episodes as mpe2's env, stepped as NumPy arrays (wrappers/batched_mpe.py)
 
 simple_spread_v3:
   n_timesteps: 1000000
+  batched_env: true  # the same episodes as mpe2's env, stepped as NumPy arrays (wrappers/batched_mpe.py)
 
 simple_tag_v3:  # competitive: only with every agent on the team-sum reward
   team_reward: true

@@ -41,12 +41,14 @@ simple_line_v1:
 
 simple_push_v3:  # keep-away (KA), a paper scenario: Table I values
   n_timesteps: 250000
+  batched_env: true  # the same episodes as mpe2's env, stepped as NumPy arrays (wrappers/batched_mpe.py)
 
 simple_reference_v3:
   n_timesteps: 250000
 
 simple_speaker_listener_v4:  # cooperative communication (CC), a paper scenario: Table I values
   n_timesteps: 250000
+  batched_env: true  # the same episodes as mpe2's env, stepped as NumPy arrays (wrappers/batched_mpe.py)
 
 simple_spread_v3:  # cooperative navigation (CN), a paper scenario: Table I values
   n_timesteps: 250000
