@@ -173,7 +173,8 @@ class BatchedMPEVecEnv(VecEnv):
         self._mass = np.array([float(agent.mass) for agent in agents])
         # contact forces act between colliding agents; mpe2 visits the pairs in index order
         colliders = np.flatnonzero([bool(agent.collide) for agent in agents])
-        self._colliders = slice(None) if len(colliders) == len(agents) else colliders
+        self._all_collide = len(colliders) == len(agents)
+        self._colliders = slice(None) if self._all_collide else colliders
         self._collider_others = colliders[other_agents(len(colliders))] if len(colliders) > 1 else None
         sizes = np.array([float(agent.size) for agent in agents])
         if self._collider_others is not None:
@@ -227,7 +228,10 @@ class BatchedMPEVecEnv(VecEnv):
             penetration = np.logaddexp(0.0, -(dist - self._dist_min) / k) * k
             contact = self._contact_force * delta / dist[..., None] * penetration[..., None]
             for m in range(contact.shape[2]):
-                forces[:, colliders] = contact[:, :, m] + forces[:, colliders]
+                if self._all_collide:  # the common case, without index copies
+                    forces = contact[:, :, m] + forces
+                else:
+                    forces[:, colliders] = contact[:, :, m] + forces[:, colliders]
         # mpe2 World.integrate_state (agents are the only movable entities)
         if self._all_movable:
             pos += vel * self._dt
@@ -321,7 +325,8 @@ class BatchedMPEVecEnv(VecEnv):
             world.agent_pos[index] = draws[:n_agents]
             world.landmark_pos[index] = draws[n_agents:]
         world.agent_vel[envs] = 0.0
-        world.comm[envs] = 0.0
+        if len(self._speakers):  # silent agents' utterances are always zero
+            world.comm[envs] = 0.0
         self._steps[envs] = 0
 
     def _act(self, actions: Any) -> np.ndarray:

@@ -117,6 +117,8 @@ class SimpleSpread(BatchedScenario):
         self.others = other_agents(self.n_agents)
         sizes = np.array([float(agent.size) for agent in raw.world.agents])
         self.dist_min = sizes[:, None] + sizes[self.others]  # is_collision's agent1.size + agent2.size
+        # silent agents' utterances stay zero: the zeros the observations start from
+        self.any_speaker = any(not agent.silent for agent in raw.world.agents)
 
     def obs_dims(self) -> tuple[int, ...]:
         return (4 + 2 * self.n_landmarks + (2 + self.dim_c) * (self.n_agents - 1),) * self.n_agents
@@ -151,7 +153,7 @@ class SimpleSpread(BatchedScenario):
         end = 4 + 2 * self.n_landmarks
         obs[..., 4:end] = offsets.reshape(n_envs, n_agents, -1)
         obs[..., end : end + 2 * (n_agents - 1)] = others.reshape(n_envs, n_agents, -1)
-        if self.dim_c:
+        if self.any_speaker:
             start = end + 2 * (n_agents - 1)
             obs[..., start : start + self.dim_c * (n_agents - 1)] = world.comm[:, self.others].reshape(
                 n_envs, n_agents, -1
