@@ -61,9 +61,8 @@ def main() -> None:
             batched = time_env(env_id, n_envs, True, args.frames, args.repeats)
             ratio = batched["frames_per_s"] / dummy["frames_per_s"]
             cells.append({"env_id": env_id, "n_envs": n_envs, "dummy": dummy, "batched": batched, "speedup": ratio})
-            table.append(
-                f"| {env_id} | {n_envs} | {dummy['frames_per_s']:,.0f} | {batched['frames_per_s']:,.0f} | {ratio:.1f}x |"
-            )
+            speeds = f"{dummy['frames_per_s']:,.0f} | {batched['frames_per_s']:,.0f}"
+            table.append(f"| {env_id} | {n_envs} | {speeds} | {ratio:.1f}x |")
             print(table[-1], flush=True)
     common.write(args.name, common.finish(meta), {"cells": cells}, table)
 

@@ -95,6 +95,8 @@ def evaluate_robustness(
     seed: int = 0,
     deterministic: bool = True,
     env_kwargs: dict[str, Any] | None = None,
+    n_envs: int = 1,
+    batched: bool = False,
 ) -> RobustnessReport:
     """Test ``model`` under every attack on the same seeded episodes.
 
@@ -104,6 +106,11 @@ def evaluate_robustness(
     :param n_episodes: test episodes per attack.
     :param seed: env (and noise) seed, the same for every attack.
     :param deterministic: deterministic actions (the mode of the Gumbel-Softmax policy).
+    :param env_kwargs: the scenario's keyword arguments, when ``env`` is an id.
+    :param n_envs: envs played side by side when ``env`` is an id (env ``k`` seeded ``seed + k``): other
+        episodes than with one env, the same for every attack.
+    :param batched: build a :class:`~sb3_rmarl.wrappers.BatchedMPEVecEnv` (the same episodes, faster)
+        when ``env`` is an id.
     """
     from sb3_rmarl.wrappers import PerturbedObservation, get_agent_layout, make_marl_env
 
@@ -113,7 +120,9 @@ def evaluate_robustness(
         # the env's action mode follows the model's (discrete-action MAPPO, continuous MADDPG ...)
         continuous = not isinstance(getattr(model, "action_space", None), spaces.MultiDiscrete)
         env_id = env.removeprefix("mpe/")
-        env = make_marl_env(env, seed=seed, continuous_actions=continuous, env_kwargs=env_kwargs)
+        env = make_marl_env(
+            env, n_envs=n_envs, seed=seed, continuous_actions=continuous, env_kwargs=env_kwargs, batched=batched
+        )
     else:
         env_id = env.get_attr("env_id")[0] if _has_attr(env, "env_id") else "unknown"
     layout = get_agent_layout(env)

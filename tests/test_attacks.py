@@ -228,6 +228,22 @@ def test_robustness_report_on_both_scales_with_teams_for_competitive_games(victi
     assert "team adversary" in push_report.to_markdown()
 
 
+def test_robustness_in_side_by_side_envs_is_the_same_batched_or_not_and_counts_episodes_exactly(victim, tmp_path):
+    attacks = {"clean": None, "noise": {"name": "truncated_normal"}, "pgd": {"name": "pgd", "objective": "critic"}}
+    chi = RMARL("MlpPolicy", make_marl_env("simple_spread_v3"), seed=0)
+    chi.save_adversary(tmp_path / "chi.zip")
+    attacks["chi"] = {"name": "learned_adversary", "path": str(tmp_path / "chi.zip")}
+    reports = [
+        evaluate_robustness(victim, "simple_spread_v3", attacks, n_episodes=10, seed=3, n_envs=4, batched=batched)
+        for batched in (False, True)
+    ]
+    for reference, batched in zip(reports[0].results, reports[1].results, strict=True):
+        assert reference.n_episodes == 10 and vars(reference) == vars(batched)
+    assert len({result.mean for result in reports[0].results}) == len(attacks)  # the attacks act
+    one_env = evaluate_robustness(victim, "simple_spread_v3", {"clean": None}, n_episodes=10, seed=3)
+    assert one_env.results[0].mean != reports[0].results[0].mean  # other episodes: env k is seeded 3 + k
+
+
 def test_eval_callback_evaluates_under_an_attack(tmp_path):
     env = make_marl_env("simple_spread_v3", seed=0)
     model = MADDPG("MlpPolicy", env, seed=0, learning_starts=200, batch_size=32, train_freq=10)

@@ -193,8 +193,8 @@ BAD_INPUTS = [
     ),
     (
         "reproduce into a grid folder made with other settings",
-        lambda tmp_path: _reproduce_arguments(tmp_path, "--test-episodes", "5"),
-        r"holds a grid made with other settings \(test_episodes: 2000 -> 5\)",
+        lambda tmp_path: _reproduce_arguments(tmp_path, "--test-episodes", "500"),
+        r"holds a grid made with other settings \(test_episodes: 2000 -> 500\)",
     ),
     (
         "competitive scenario for MAPPO",

@@ -140,6 +140,7 @@ def test_a_rerun_with_other_settings_is_refused(tmp_path):
         (["--algos", "rmarl", "ppo"], "Unknown algo 'ppo'"),
         (["--envs", "simple_sprad_v3"], "did you mean 'simple_spread_v3'"),
         (["--seeds", "0", "0"], "--seeds has duplicates"),
+        (["--test-episodes", "10", "--test-envs", "11"], "--test-envs must be in [1, --test-episodes], got 11"),
     ],
 )
 def test_bad_reproduce_arguments_fail_in_one_line(tmp_path, arguments, message):
@@ -222,3 +223,19 @@ def test_ray_backend_runs_the_same_grid_on_a_local_ray_instance(tmp_path):
     results = json.loads((output / "results.json").read_text())
     assert len(results["jobs"]) == 1 + 3 and set(results["jobs"].values()) == {"done"}
     assert "RMARL w/ chi*" in results["results"]["simple_spread_v3"]["test"]
+
+
+def test_a_grid_recorded_before_test_envs_existed_played_its_tests_in_one_env(tmp_path):
+    import argparse
+
+    from sb3_rmarl.zoo.reproduce import add_arguments, check_arguments, check_grid_settings
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    output = tmp_path / "grid"
+    output.mkdir()
+    older = {"budget": "paper", "test_episodes": 2000, "deterministic": False, "yaml_dir": ""}
+    (output / "grid.json").write_text(json.dumps(older))
+    check_grid_settings(check_arguments(parser.parse_args(["-o", str(output), "--test-envs", "1"]))[-1])
+    with pytest.raises(ValueError, match=r"other settings \(test_envs: 1 -> 100\)"):
+        check_grid_settings(check_arguments(parser.parse_args(["-o", str(output)]))[-1])

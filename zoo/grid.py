@@ -231,11 +231,14 @@ def add_backend_arguments(parser: Any, default_output: str) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def check_settings_file(output: Path, shared: dict[str, Any]) -> None:
-    """A grid folder keeps the settings it was started with: a rerun that differs would mix results."""
+def check_settings_file(output: Path, shared: dict[str, Any], absent: dict[str, Any] | None = None) -> None:
+    """A grid folder keeps the settings it was started with: a rerun that differs would mix results.
+
+    :param absent: the value a setting had in grids recorded before it existed.
+    """
     path = output / "grid.json"
     if path.is_file():
-        recorded = json.loads(path.read_text())
+        recorded = {**(absent or {}), **json.loads(path.read_text())}
         changed = sorted(key for key in shared if recorded.get(key) != shared[key])
         if changed:
             details = ", ".join(f"{key}: {recorded.get(key)!r} -> {shared[key]!r}" for key in changed)

@@ -103,6 +103,7 @@ def collect(output: Path, env_ids: list[str], algos: list[str], seeds: list[int]
                 entry.update(_pooled(tests, "paper_mean", "paper_std", "paper_mean", "paper_std"))
             entry["paper_reported"] = PAPER_TEST_REWARDS.get(env_id, {}).get(label)
             entry["paper_reported_std"] = PAPER_TEST_STDS.get(env_id, {}).get(label)
+            entry["wall_time_s"] = [test.get("wall_time_s") for test in tests]
             entry["team_means"] = {
                 team: float(np.mean([test["team_means"][team] for test in tests])) for team in tests[0]["team_means"]
             }
@@ -140,7 +141,8 @@ def to_markdown(summary: dict[str, Any], algos: list[str], settings: dict[str, A
         "# The paper's Tables II-IV, reproduced",
         "",
         f"Budget: {settings['budget']} ({settings['timesteps_note']}); test episodes per seed: "
-        f"{settings['test_episodes']}; test actions: {'deterministic' if settings['deterministic'] else 'sampled'}; "
+        f"{settings['test_episodes']} (played in {settings.get('test_envs', 1)} envs side by side); "
+        f"test actions: {'deterministic' if settings['deterministic'] else 'sampled'}; "
         f"seeds: {settings['seeds']}.",
         "Cells: ours (paper). Table II: mean over seeds +- std over seeds. Tables III/IV: mean and std over all "
         "test episodes of all seeds. Paper scale = the openai/maddpg figure (see sb3_rmarl/common/reward_scale.py).",

@@ -36,6 +36,10 @@ PAPER_ALGOS = ("rmarl", "maddpg", "m3ddpg", "mappo")
 BASELINE_CONDITIONS = ("clean", "noise", "chi")
 # Table I: 10k training episodes of 25 steps, for every algorithm
 PAPER_BUDGET_STEPS = 250_000
+# test episodes are played this many envs side by side (batched where the run trained on a batched env)
+TEST_ENVS = 100
+# grids started before --test-envs existed played their tests in one env
+TEST_ENVS_OF_OLDER_GRIDS = 1
 
 
 @dataclass(frozen=True)
@@ -91,6 +95,7 @@ class Settings:
     deterministic: bool = False
     yaml_dir: str = ""
     threads: int = 1
+    test_envs: int = TEST_ENVS
 
     def timesteps(self, hyperparams: dict[str, Any]) -> int:
         if self.budget == "paper":
@@ -270,11 +275,12 @@ def test_job(job: Job, settings: Settings) -> bool:
     from sb3_rmarl.robustness import evaluate_robustness
     from sb3_rmarl.zoo.attacks import attack_config
 
+    start = time.perf_counter()
     trained = Job("train", job.env_id, job.algo, job.condition, job.seed)
     model = algorithm_class(job.algo).load(run_dir(settings.output, trained) / "model.zip")
     spec = f"chi:{chi_path(settings.output, job.env_id, job.seed)}" if job.attack == "chi" else job.attack
     config = json.loads((run_dir(settings.output, trained) / "train.json").read_text())
-    env_kwargs = job_hyperparams(trained, settings).get("env_kwargs")
+    hyperparams = job_hyperparams(trained, settings)
     report = evaluate_robustness(
         model,
         job.env_id,
@@ -282,9 +288,16 @@ def test_job(job: Job, settings: Settings) -> bool:
         n_episodes=settings.test_episodes,
         seed=10_000 + job.seed,
         deterministic=settings.deterministic,
-        env_kwargs=env_kwargs,
+        env_kwargs=hyperparams.get("env_kwargs"),
+        n_envs=settings.test_envs,
+        batched=bool(hyperparams.get("batched_env", False)),
     )
-    result = {"job": asdict(job), "algo": config["algo"], **asdict(report.results[0])}
+    result = {
+        "job": asdict(job),
+        "algo": config["algo"],
+        **asdict(report.results[0]),
+        "wall_time_s": time.perf_counter() - start,
+    }
     grid.write_json(job.result_path(settings.output), result)
     return True
 
@@ -305,6 +318,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--test-episodes", type=int, default=2000, help="test episodes per trained run and attack")
     parser.add_argument(
+        "--test-envs",
+        type=int,
+        default=None,
+        help=f"envs the test episodes are played in side by side (default: {TEST_ENVS}, or --test-episodes if "
+        "fewer; env k is seeded seed + k)",
+    )
+    parser.add_argument(
         "--deterministic", action="store_true", help="test with deterministic actions (default: sampled, as the paper)"
     )
     parser.add_argument("--yaml-dir", default="", help="a folder of <algo>.yml files instead of zoo/hyperparams/")
@@ -321,6 +341,9 @@ def check_arguments(args: argparse.Namespace) -> tuple[list[str], list[str], lis
         raise ValueError(f"--budget must be paper, zoo or a positive number of steps, got {args.budget!r}")
     if args.test_episodes < 1:
         raise ValueError(f"--test-episodes must be >= 1, got {args.test_episodes}")
+    test_envs = min(TEST_ENVS, args.test_episodes) if args.test_envs is None else args.test_envs
+    if not 1 <= test_envs <= args.test_episodes:
+        raise ValueError(f"--test-envs must be in [1, --test-episodes], got {test_envs}")
     if args.n_jobs < 1:
         raise ValueError(f"-j must be >= 1, got {args.n_jobs}")
     if len(set(args.seeds)) != len(args.seeds):
@@ -332,6 +355,7 @@ def check_arguments(args: argparse.Namespace) -> tuple[list[str], list[str], lis
         deterministic=args.deterministic,
         yaml_dir=str(Path(args.yaml_dir).resolve()) if args.yaml_dir else "",
         threads=getattr(args, "threads", 1),
+        test_envs=test_envs,
     )
     for algo in PAPER_ALGOS:
         if not settings.yaml_path(algo).is_file():
@@ -342,7 +366,7 @@ def check_arguments(args: argparse.Namespace) -> tuple[list[str], list[str], lis
 def check_grid_settings(settings: Settings) -> None:
     """A grid folder keeps the settings it was started with: a rerun that differs would mix results."""
     shared = {key: value for key, value in asdict(settings).items() if key not in ("output", "threads")}
-    grid.check_settings_file(Path(settings.output), shared)
+    grid.check_settings_file(Path(settings.output), shared, absent={"test_envs": TEST_ENVS_OF_OLDER_GRIDS})
 
 
 def reproduce(args: argparse.Namespace) -> dict[str, Any]:
