@@ -385,12 +385,17 @@ def reproduce(args: argparse.Namespace) -> dict[str, Any]:
     start = time.perf_counter()
     failures, signum = grid.execute_grid("reproduce", jobs, settings, args)
     summary = paper_report.collect(output, env_ids, algos, seeds)
+    wall_time = grid.accumulated_wall_time(output / "results.json", start)
     report_settings = {
         **asdict(settings),
+        "envs": env_ids,
+        "algos": algos,
         "seeds": seeds,
         "timesteps_note": f"{PAPER_BUDGET_STEPS} steps" if settings.budget == "paper" else f"{settings.budget}",
     }
-    (output / "tables.md").write_text(paper_report.to_markdown(summary, algos, report_settings))
+    (output / "tables.md").write_text(
+        paper_report.to_markdown(summary, algos, report_settings, wall_time, getattr(args, "n_jobs", None))
+    )
     if any(summary[env]["train"] for env in summary):
         paper_report.plot_learning_curves(output, env_ids, algos, seeds, output / "figure2.png")
     statuses = grid.statuses_of(jobs, output)
@@ -400,7 +405,8 @@ def reproduce(args: argparse.Namespace) -> dict[str, Any]:
             "settings": report_settings,
             "results": summary,
             "jobs": statuses,
-            "wall_time_s": grid.accumulated_wall_time(output / "results.json", start),
+            "wall_time_s": wall_time,
+            "n_workers": getattr(args, "n_jobs", None),
         },
     )
     print(f"Wrote {output / 'tables.md'}, {output / 'figure2.png'} and {output / 'results.json'}")
