@@ -114,6 +114,15 @@ def test_reproduce_writes_tables_figure_and_json_then_redoes_nothing(tmp_path):
     assert "16 already done, 0 to run" in second.stdout
     assert result_files(output) == before
 
+    # --report-only on a grid with more seeds: the report of what exists, nothing run
+    report = run(reproduce_command(yaml_dir, output, "--algos", "rmarl", "maddpg", "mappo", "--seeds", "0", "1",
+                                   "--report-only"))  # fmt: skip
+    assert report.returncode == 0, report.stderr
+    assert "jobs in the grid" not in report.stdout and result_files(output) == before
+    assert json.loads((output / "results.json").read_text())["results"]["simple_spread_v3"]["train"]["RMARL"][
+        "seeds"
+    ] == [0]
+
 
 @pytest.mark.slow
 def test_a_rerun_with_other_settings_is_refused(tmp_path):
