@@ -1,7 +1,7 @@
 # Two commands do everything on a fresh machine:
 #   make run    set-up, then the main job (short RMARL + MADDPG training and their robustness table)
 #   make test   set-up, then the test suite (the long end-to-end checks are `make test-slow`)
-# CI (.ci/run) runs `make ci`: all of the test targets below.
+# CI (.ci/run) runs `make test`, `make lint` and the other test targets below.
 VENV ?= .venv
 PY := $(VENV)/bin/python
 
@@ -30,8 +30,9 @@ test-newest:
 
 ci: test test-slow test-kernels test-newest
 
+# style, formatting and the layer contract (scripts/check_layers.py: layers, no cycles, no dodging imports)
 lint: setup
-	$(VENV)/bin/ruff check . && $(VENV)/bin/ruff format --check .
+	$(VENV)/bin/ruff check . && $(VENV)/bin/ruff format --check . && $(PY) scripts/check_layers.py
 
 # Optional: a separate venv with BenchMARL + VMAS for benchmarks/peers_benchmarl.py (the project venv is untouched)
 benchmarl-venv:

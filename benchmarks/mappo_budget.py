@@ -26,9 +26,9 @@ import numpy as np
 import torch as th
 
 from sb3_rmarl import MAPPO
-from sb3_rmarl.common.callbacks import EpisodeRecorder
 from sb3_rmarl.common.evaluation import TeamEvaluation, evaluate_team
 from sb3_rmarl.common.reward_scale import PAPER_TEST_REWARDS, has_paper_scale, to_paper_scale
+from sb3_rmarl.training.callbacks import EpisodeRecorder
 from sb3_rmarl.wrappers import make_marl_env
 
 RESULTS = Path(__file__).parent / "results" / "mappo"

@@ -20,8 +20,8 @@ from pathlib import Path
 import torch as th
 
 import sb3_rmarl
-from sb3_rmarl.perturbations import train_learned_attacker
 from sb3_rmarl.robustness import evaluate_robustness
+from sb3_rmarl.training import train_learned_attacker
 
 RESULTS = Path(__file__).parent / "results" / "robustness"
 

@@ -4,6 +4,7 @@ Algorithms follow Stable-Baselines3's API (``model.learn()``, callbacks, ``save`
 joint multi-agent env built by :func:`sb3_rmarl.wrappers.make_marl_env`.
 """
 
+from sb3_rmarl.algorithms import ALGORITHMS
 from sb3_rmarl.common.layout import AgentLayout
 from sb3_rmarl.m3ddpg import M3DDPG
 from sb3_rmarl.maddpg import MADDPG, MADDPGPolicy
@@ -12,7 +13,6 @@ from sb3_rmarl.perturbations import LearnedAdversary, Perturbation, TruncatedNor
 from sb3_rmarl.rmarl import RMARL, RMARLPolicy, load_adversary
 
 __version__ = "0.1.0"
-ALGORITHMS = (MADDPG, M3DDPG, RMARL, MAPPO)
 
 __all__ = [
     "ALGORITHMS",

@@ -27,6 +27,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_rmarl.common.evaluation import evaluate_team
 from sb3_rmarl.common.reward_scale import has_paper_scale, to_paper_scale
 from sb3_rmarl.perturbations import GradientAttack, Perturbation, make_perturbation
+from sb3_rmarl.wrappers import PerturbedObservation, get_agent_layout, make_marl_env
 
 
 @dataclass
@@ -112,8 +113,6 @@ def evaluate_robustness(
     :param batched: build a :class:`~sb3_rmarl.wrappers.BatchedMPEVecEnv` (the same episodes, faster)
         when ``env`` is an id.
     """
-    from sb3_rmarl.wrappers import PerturbedObservation, get_agent_layout, make_marl_env
-
     if not attacks:
         raise ValueError("attacks is empty: give at least one, e.g. {'clean': None}")
     if isinstance(env, str):

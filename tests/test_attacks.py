@@ -19,9 +19,9 @@ from sb3_rmarl.perturbations import (
     UniformBall,
     make_adversary_network,
     sample_truncated_normal,
-    train_learned_attacker,
 )
 from sb3_rmarl.robustness import evaluate_robustness
+from sb3_rmarl.training import train_learned_attacker
 from sb3_rmarl.wrappers import PerturbedObservation, get_agent_layout, make_marl_env
 
 

@@ -85,13 +85,13 @@ def _attack_for_another_team():
 
 
 def _missing_run_state(tmp_path):
-    from sb3_rmarl.common.resume import load_run_state
+    from sb3_rmarl.training.resume import load_run_state
 
     load_run_state(tmp_path / "run_state")
 
 
 def _corrupt_run_state(tmp_path):
-    from sb3_rmarl.common.resume import load_run_state
+    from sb3_rmarl.training.resume import load_run_state
 
     (tmp_path / "run_state" / "state_000001").mkdir(parents=True)
     (tmp_path / "run_state" / "LATEST").write_text("state_000001")

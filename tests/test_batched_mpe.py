@@ -20,8 +20,8 @@ from vec_env_helpers import assert_identical, assert_same_training, capture_and_
 
 from sb3_rmarl import M3DDPG, MADDPG, MAPPO, RMARL
 from sb3_rmarl.common.evaluation import evaluate_team
-from sb3_rmarl.common.resume import load_run_state, save_run_state
 from sb3_rmarl.common.state_codec import StateDecoder, StateEncoder
+from sb3_rmarl.training.resume import load_run_state, save_run_state
 from sb3_rmarl.wrappers import BATCHED_SCENARIOS, BatchedMPEVecEnv, get_agent_layout, make_marl_env
 from sb3_rmarl.wrappers.env_state import capture_vec_env_state, restore_vec_env_state
 

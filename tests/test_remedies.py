@@ -7,7 +7,6 @@ import pytest
 import torch as th
 
 from sb3_rmarl import RMARL
-from sb3_rmarl.common.resume import load_run_state, save_run_state
 from sb3_rmarl.rmarl import rmarl as rmarl_module
 from sb3_rmarl.rmarl.fused_gda import FusedGDAStep
 from sb3_rmarl.rmarl.remedies import (
@@ -17,6 +16,7 @@ from sb3_rmarl.rmarl.remedies import (
     smoothness_delta,
     smoothness_penalty,
 )
+from sb3_rmarl.training.resume import load_run_state, save_run_state
 from sb3_rmarl.wrappers import make_marl_env
 
 TINY = {

@@ -13,8 +13,8 @@ from stable_baselines3.common.vec_env import SubprocVecEnv
 from vec_env_helpers import capture_and_restore
 
 from sb3_rmarl import M3DDPG, MADDPG, MAPPO, RMARL
-from sb3_rmarl.common.callbacks import RunStateCheckpoint
-from sb3_rmarl.common.resume import has_run_state, load_run_state, remaining_timesteps, save_run_state
+from sb3_rmarl.training.callbacks import RunStateCheckpoint
+from sb3_rmarl.training.resume import has_run_state, load_run_state, remaining_timesteps, save_run_state
 from sb3_rmarl.wrappers import MPE_ENV_IDS, make_marl_env
 
 OFF_POLICY = {"learning_starts": 50, "batch_size": 32, "train_freq": 10, "buffer_size": 2000}

@@ -18,10 +18,12 @@ import yaml
 
 import sb3_rmarl
 from sb3_rmarl.common.validation import require
-from sb3_rmarl.wrappers import MPE_ENV_IDS
+from sb3_rmarl.wrappers import MPE_ENV_IDS, make_marl_env
 
 HYPERPARAMS_DIR = Path(__file__).parent / "hyperparams"
 # Keys that configure the run, not the algorithm's constructor.
+# Table I: 10k training episodes of 25 steps, for every algorithm
+PAPER_BUDGET_STEPS = 250_000
 RUN_KEYS = {"n_timesteps", "n_envs", "env_kwargs", "continuous_actions", "batched_env"}
 # Constructor arguments the zoo sets itself (from the command line), never from a file.
 RESERVED_KEYS = {"policy", "env", "seed", "device", "verbose", "tensorboard_log", "_init_setup_model"}
@@ -154,8 +156,6 @@ def parse_overrides(items: list[str] | None) -> dict[str, Any]:
 def make_run_env(env_id: str, run: dict[str, Any], seed: int | None) -> Any:
     """The training VecEnv of a run's keys: ``n_envs`` envs of ``env_id``, as a ``DummyVecEnv`` or, with
     ``batched_env: true``, one ``BatchedMPEVecEnv`` (the same episodes, stepped as NumPy arrays)."""
-    from sb3_rmarl.wrappers import make_marl_env
-
     batched = run.get("batched_env", False)
     require(isinstance(batched, bool), "batched_env", "true or false", batched)
     return make_marl_env(

@@ -7,7 +7,7 @@ d = 1 but a short budget (updates every 20 steps on batches of 256, 10 GDA steps
 trains RMARL and MADDPG, saves and reloads both (pickle-free checkpoints), saves RMARL's adversary
 chi*, and tests both models clean, under the paper's truncated-normal noise, under chi* and under
 PGD on the victim's own critic. The table is printed on the mpe2 scale and on the paper's scale and
-saved under ``logs/demo/``. The paper-budget numbers are in the README.
+saved under ``logs/demo/``. The paper-budget numbers are in docs/results/.
 """
 
 from __future__ import annotations

@@ -20,22 +20,28 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import time
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from sb3_rmarl.common.save_util import atomic_write
+from sb3_rmarl.robustness import evaluate_robustness
 from sb3_rmarl.wrappers import COMPETITIVE_SCENARIOS
-from sb3_rmarl.zoo import grid
-from sb3_rmarl.zoo.config import HYPERPARAMS_DIR, algorithm_class, check_env_id
+from sb3_rmarl.zoo import grid, paper_report
+from sb3_rmarl.zoo.attacks import attack_config
+from sb3_rmarl.zoo.config import (
+    HYPERPARAMS_DIR,
+    PAPER_BUDGET_STEPS,
+    algorithm_class,
+    check_env_id,
+    load_hyperparams,
+)
+from sb3_rmarl.zoo.driver import train_run
+from sb3_rmarl.zoo.train import train_perturbation_config
 
 PAPER_ALGOS = ("rmarl", "maddpg", "m3ddpg", "mappo")
 BASELINE_CONDITIONS = ("clean", "noise", "chi")
-# Table I: 10k training episodes of 25 steps, for every algorithm
-PAPER_BUDGET_STEPS = 250_000
 # test episodes are played this many envs side by side (batched where the run trained on a batched env)
 TEST_ENVS = 100
 # grids started before --test-envs existed played their tests in one env
@@ -151,9 +157,6 @@ def chi_path(output: str | Path, env_id: str, seed: int) -> Path:
 
 
 def job_hyperparams(job: Job, settings: Settings) -> dict[str, Any]:
-    from sb3_rmarl.zoo.config import load_hyperparams
-    from sb3_rmarl.zoo.train import train_perturbation_config
-
     hyperparams = load_hyperparams(job.algo, job.env_id, settings.yaml_path(job.algo))
     hyperparams["n_timesteps"] = settings.timesteps(hyperparams)
     if job.condition == "noise":
@@ -163,9 +166,6 @@ def job_hyperparams(job: Job, settings: Settings) -> dict[str, Any]:
             f"chi:{chi_path(settings.output, job.env_id, job.seed)}"
         )
     return hyperparams
-
-
-RUN_STATE_DIR, RECORDER_FILE = "run_state", "episodes_so_far.npz"
 
 
 def train_job(job: Job, settings: Settings) -> bool:
@@ -178,103 +178,8 @@ def train_job(job: Job, settings: Settings) -> bool:
     return True
 
 
-def train_run(
-    folder: Path, algo_name: str, env_id: str, seed: int, hyperparams: dict[str, Any], grid_output: str
-) -> dict[str, Any] | None:
-    """Train ``algo_name`` with ``hyperparams`` into ``folder`` (``model.zip``, RMARL's ``chi.zip``, every
-    training episode's reward in ``episodes.npz``); returns the training summary, or ``None`` when the
-    grid's stop request ended it early.
-
-    A stopped run leaves its run state (:func:`~sb3_rmarl.common.resume.save_run_state`) and the
-    episodes recorded so far; the next attempt continues from them, bit-identically.
-    """
-    import numpy as np
-
-    from sb3_rmarl.common.callbacks import EpisodeRecorder
-    from sb3_rmarl.common.resume import load_run_state, remaining_timesteps, save_run_state
-    from sb3_rmarl.common.reward_scale import has_paper_scale, to_paper_scale
-    from sb3_rmarl.zoo.config import make_run_env, split_run_keys
-    from sb3_rmarl.zoo.experiment import write_yaml
-
-    folder.mkdir(parents=True, exist_ok=True)
-    write_yaml(folder / "config.yml", hyperparams)
-    run, kwargs = split_run_keys(hyperparams)
-
-    def make_env():
-        return make_run_env(env_id, run, seed)
-
-    algo = algorithm_class(algo_name)
-    recorder, earlier_seconds, model = EpisodeRecorder(), 0.0, None
-    saved = _saved_episodes(folder)
-    if saved is not None:
-        model = load_run_state(folder / RUN_STATE_DIR, env=make_env(), verbose=0)
-        if model.num_timesteps != int(saved["num_timesteps"]):
-            model = None  # killed between the two writes of a stop: the files disagree, start over
-        else:
-            recorder.restore(saved)
-            earlier_seconds = float(saved["seconds"])
-            n_steps, reset = remaining_timesteps(model), False
-    if model is None:
-        model = algo("MlpPolicy", make_env(), seed=seed, verbose=0, **kwargs)
-        n_steps, reset = int(run["n_timesteps"]), True
-    start = time.perf_counter()
-    model.learn(n_steps, callback=[recorder, grid.stop_callback(grid_output)], reset_num_timesteps=reset)
-    wall_time = earlier_seconds + time.perf_counter() - start
-    if remaining_timesteps(model) > 0:  # stopped on request, at a collection boundary
-        save_run_state(model, folder / RUN_STATE_DIR)
-        arrays = {**recorder.state_arrays(), "num_timesteps": model.num_timesteps, "seconds": wall_time}
-        atomic_write(folder / RECORDER_FILE, _npz_bytes(arrays))
-        return None
-    model.save(folder / "model.zip")
-    if hasattr(model, "save_adversary"):
-        model.save_adversary(folder / "chi.zip")
-    shutil.rmtree(folder / RUN_STATE_DIR, ignore_errors=True)  # its replay buffer alone can be 100+ MB
-    (folder / RECORDER_FILE).unlink(missing_ok=True)
-    team = np.asarray(recorder.team_rewards)
-    np.savez(folder / "episodes.npz", team_rewards=team, timesteps=np.asarray(recorder.timesteps))
-    last = team[-1000:]
-    summary = {
-        "algo": algo.__name__,
-        "n_timesteps": int(run["n_timesteps"]),
-        "wall_time_s": wall_time,
-        "resumed": not reset,
-        "train_episodes": len(team),
-        "train_last1000_mean": float(last.mean()),
-        "train_last1000_std": float(last.std()),
-        "train_last1000_agent_means": np.mean(recorder.agent_rewards[-1000:], axis=0).tolist(),
-    }
-    if has_paper_scale(env_id) and not run.get("env_kwargs"):
-        summary["train_last1000_paper_mean"] = float(np.mean(to_paper_scale(env_id, last)))
-    return summary
-
-
-def _saved_episodes(folder: Path) -> dict[str, Any] | None:
-    """What a stopped attempt recorded, if it left a run state too."""
-    import numpy as np
-
-    from sb3_rmarl.common.resume import has_run_state
-
-    if not (has_run_state(folder / RUN_STATE_DIR) and (folder / RECORDER_FILE).is_file()):
-        return None
-    with np.load(folder / RECORDER_FILE, allow_pickle=False) as data:
-        return {key: data[key] for key in data.files}
-
-
-def _npz_bytes(arrays: dict[str, Any]) -> bytes:
-    import io
-
-    import numpy as np
-
-    buffer = io.BytesIO()
-    np.savez(buffer, **arrays)
-    return buffer.getvalue()
-
-
 def test_job(job: Job, settings: Settings) -> bool:
     """Test one trained run under one attack on ``test_episodes`` seeded episodes."""
-    from sb3_rmarl.robustness import evaluate_robustness
-    from sb3_rmarl.zoo.attacks import attack_config
-
     start = time.perf_counter()
     trained = Job("train", job.env_id, job.algo, job.condition, job.seed)
     model = algorithm_class(job.algo).load(run_dir(settings.output, trained) / "model.zip")
@@ -374,8 +279,6 @@ def check_grid_settings(settings: Settings) -> None:
 
 def reproduce(args: argparse.Namespace) -> dict[str, Any]:
     """Run (or resume) the grid, then write ``tables.md``, ``figure2.png`` and ``results.json``."""
-    from sb3_rmarl.zoo import paper_report
-
     env_ids, algos, seeds, settings = check_arguments(args)
     output = Path(settings.output)
     output.mkdir(parents=True, exist_ok=True)

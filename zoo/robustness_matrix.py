@@ -33,11 +33,14 @@ from typing import Any
 
 import numpy as np
 
+from sb3_rmarl.robustness import evaluate_robustness
+from sb3_rmarl.training import train_learned_attacker
 from sb3_rmarl.wrappers import COMPETITIVE_SCENARIOS
 from sb3_rmarl.zoo import grid
-from sb3_rmarl.zoo.config import HYPERPARAMS_DIR, algorithm_class, check_env_id, load_hyperparams
+from sb3_rmarl.zoo.attacks import attack_config
+from sb3_rmarl.zoo.config import HYPERPARAMS_DIR, PAPER_BUDGET_STEPS, algorithm_class, check_env_id, load_hyperparams
+from sb3_rmarl.zoo.driver import train_run
 from sb3_rmarl.zoo.paper_report import ci95_over_seeds, save_figure
-from sb3_rmarl.zoo.reproduce import PAPER_BUDGET_STEPS, train_run
 
 ATTACKS = ("clean", "noise", "uniform", "pgd-critic", "pgd-action", "learned", "chi-own", "chi-transfer")
 ATTACK_LABELS = {
@@ -170,8 +173,6 @@ class MatrixJob:
         return algorithm_class(self.victim.split(":")[0]).load(self.run_dir(settings.output) / "model.zip")
 
     def _train_attacker(self, settings: MatrixSettings) -> bool:
-        from sb3_rmarl.perturbations import train_learned_attacker
-
         start = time.perf_counter()
         attacker = train_learned_attacker(
             self._victim(settings), self.env_id, settings.radius, settings.attacker_steps, seed=30_000 + self.seed
@@ -186,9 +187,6 @@ class MatrixJob:
         return True
 
     def _test(self, settings: MatrixSettings) -> bool:
-        from sb3_rmarl.robustness import evaluate_robustness
-        from sb3_rmarl.zoo.attacks import attack_config
-
         name = self.attack.split(":")[0]
         if name == "learned":
             config = {"name": "learned_adversary", "path": str(self.run_dir(settings.output) / "attacker.zip")}
@@ -308,7 +306,7 @@ def _over_seeds(values: list[float]) -> dict[str, Any]:
     return {"per_seed": per_seed, "mean": float(np.mean(per_seed)), "ci95": ci95_over_seeds(per_seed)}
 
 
-# the bar a robust configuration must clear (issue 10): more reward than MADDPG and than paper-RMARL
+# the bar a robust configuration must clear: more reward than MADDPG and than paper-RMARL
 # under the worst unseen attack, at most this share of MADDPG's clean reward lost
 MAX_CLEAN_COST = 0.05
 OUTCOME_CRITERIA = ("beats_maddpg_worst_unseen", "beats_rmarl_worst_unseen", "clean_cost_at_most_5pct")

@@ -14,9 +14,9 @@ import yaml
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_rmarl.common.callbacks import RunStateCheckpoint
-from sb3_rmarl.common.interrupt import StopSignals, StopTrainingOnSignal
-from sb3_rmarl.common.resume import has_run_state, load_run_state, remaining_timesteps, save_run_state
+from sb3_rmarl.training.callbacks import RunStateCheckpoint
+from sb3_rmarl.training.interrupt import StopSignals, StopTrainingOnSignal
+from sb3_rmarl.training.resume import has_run_state, load_run_state, remaining_timesteps, save_run_state
 from sb3_rmarl.wrappers import make_marl_env
 from sb3_rmarl.zoo.config import (
     algorithm_class,

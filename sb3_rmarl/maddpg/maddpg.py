@@ -21,9 +21,9 @@ from sb3_rmarl.common.action_heads import logit_regularizer
 from sb3_rmarl.common.batched import clip_grad_norm_per_agent
 from sb3_rmarl.common.buffers import MultiAgentReplayBuffer, MultiAgentReplayBufferSamples
 from sb3_rmarl.common.checkpointing import CheckpointMixin
-from sb3_rmarl.common.multi_agent import MultiAgentMixin
 from sb3_rmarl.common.validation import check_integer, check_number, is_number, require
 from sb3_rmarl.maddpg.policies import MADDPGPolicy
+from sb3_rmarl.multi_agent import MultiAgentMixin
 from sb3_rmarl.perturbations import Perturbation
 
 SelfMADDPG = TypeVar("SelfMADDPG", bound="MADDPG")

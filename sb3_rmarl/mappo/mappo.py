@@ -17,10 +17,10 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_rmarl.common.batched import clip_grad_norm_per_agent
 from sb3_rmarl.common.checkpointing import CheckpointMixin
-from sb3_rmarl.common.multi_agent import MultiAgentMixin
 from sb3_rmarl.mappo.buffer import MultiAgentRolloutBuffer, MultiAgentRolloutBufferSamples
 from sb3_rmarl.mappo.policies import MAPPOPolicy
 from sb3_rmarl.mappo.validation import check_hyperparameters, check_team
+from sb3_rmarl.multi_agent import MultiAgentMixin
 from sb3_rmarl.perturbations import Perturbation
 
 SelfMAPPO = TypeVar("SelfMAPPO", bound="MAPPO")
@@ -245,7 +245,7 @@ class MAPPO(CheckpointMixin, MultiAgentMixin, OnPolicyAlgorithm):
             self._update_info_buffer(infos, dones)
             n_steps += 1
             agent_rewards = self._training_rewards(infos)
-            # MPE episodes only truncate: bootstrap with the value of the final observation (SB3 issue #633)
+            # MPE episodes only truncate: bootstrap with the value of the final observation (https://github.com/DLR-RM/stable-baselines3/issues/633)
             truncated = [
                 index
                 for index, done in enumerate(dones)

@@ -8,6 +8,7 @@ import gymnasium as gym
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_rmarl.common.validation import check_integer, check_number, is_number, require
+from sb3_rmarl.wrappers import COMPETITIVE_SCENARIOS
 
 
 def check_hyperparameters(values: dict[str, Any]) -> None:
@@ -46,7 +47,6 @@ def scenario_id(env: VecEnv | gym.Env) -> str | None:
 
 def check_team(env: VecEnv | gym.Env, values: dict[str, Any]) -> None:
     """Refuse competitive scenarios (unless trained on team rewards) and single-transition rollouts."""
-    from sb3_rmarl.wrappers import COMPETITIVE_SCENARIOS  # local: the wrappers import the library
 
     env_id = scenario_id(env)
     if env_id in COMPETITIVE_SCENARIOS and not values["team_reward"]:

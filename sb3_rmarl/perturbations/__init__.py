@@ -11,7 +11,6 @@ import inspect
 from typing import Any
 
 from sb3_rmarl.common.layout import AgentLayout
-from sb3_rmarl.perturbations.attacker import AttackerEnv, train_learned_attacker
 from sb3_rmarl.perturbations.base import Perturbation, TruncatedNormal, UniformBall, sample_truncated_normal
 from sb3_rmarl.perturbations.gradient import FGSM, GradientAttack
 from sb3_rmarl.perturbations.learned import LearnedAdversary, make_adversary_network
@@ -76,7 +75,6 @@ def make_perturbation(config: dict[str, Any] | Perturbation, layout: AgentLayout
 __all__ = [
     "FGSM",
     "PERTURBATIONS",
-    "AttackerEnv",
     "GradientAttack",
     "LearnedAdversary",
     "Perturbation",
@@ -85,5 +83,4 @@ __all__ = [
     "make_adversary_network",
     "make_perturbation",
     "sample_truncated_normal",
-    "train_learned_attacker",
 ]

@@ -19,7 +19,7 @@ is a constructor argument of :class:`~sb3_rmarl.rmarl.RMARL` and a YAML variant 
   ``smoothness_adversary_candidate`` the adversary network's own perturbation is a candidate worst case
   too (per sample and agent, the larger change of the two): the actors train on ``rho(o)``, and without
   it they can be flat around ``o`` where the PGD search looks and still decode the perturbation
-  (measured: README, "The smoothness regulariser").
+  (measured: docs/results/robustness_simple_spread.md).
 - ``worst_case_steps``: the actors train against the per-sample worst case in the ball, found by this
   many PGD steps on their own critics once per update (Madry-style adversarial training), instead of
   against the adversary network: a fresh worst case per sample and update leaves no fixed pattern to
@@ -50,12 +50,10 @@ from torch import nn
 
 from sb3_rmarl.common.validation import check_bool, check_integer, check_number, check_probability
 
-# The recommended robust configuration (issue 10's robustness matrix, results/robustness/): the actors train
-# against the per-sample worst case on their critics on half the samples, and the critics learn from clean
-# rollouts and targets. On simple_spread (3 seeds, paper budget) it keeps MADDPG's clean reward and far more
-# than MADDPG and paper-RMARL under the worst unseen attack. It does not meet that bar elsewhere: on
-# speaker_listener (5 seeds) it has the best worst case but a 27-72% clean cost, on push (3 seeds) a lower
-# two-team worst case than MADDPG and a 13% clean cost (README). YAML variant `robust` (= `worst_case_clean_critic`).
+# The recommended robust configuration: the actors train against the per-sample worst case on their critics
+# on half the samples, and the critics learn from clean rollouts and targets. Chosen on the robustness matrices
+# (results/robustness/, docs/results/), which say on which scenarios it meets the bar and on which it does not.
+# YAML variant `robust` (= `worst_case_clean_critic`).
 RECOMMENDED_OPTIONS: dict[str, Any] = {
     "clean_observation_prob": 0.5,
     "worst_case_steps": 5,

@@ -48,9 +48,8 @@ _EXAMPLES = ("cooperative_grid_game", "guess_the_state_game", "zero_sum_game")
 
 
 def __getattr__(name: str):
-    # lazy, so that ``python -m sb3_rmarl.tabular.examples`` does not import the module twice
     if name in _EXAMPLES:
-        from sb3_rmarl.tabular import examples
+        from sb3_rmarl.tabular import examples  # lazy: `python -m sb3_rmarl.tabular.examples` would run it twice
 
         return getattr(examples, name)
     raise AttributeError(f"module 'sb3_rmarl.tabular' has no attribute {name!r}")

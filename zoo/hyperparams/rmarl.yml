@@ -79,8 +79,8 @@ variants:
     adversary_noise_std: 0.5
     random_radius: true
   # SA-PPO-style smoothness of the actors inside the ball (3 PGD steps per update). On trained simple_spread
-  # models the penalty's actor gradient is 8-12x the -Q term's at weight 1 (benchmarks/smoothness_scale.py):
-  # 0.1 makes the two comparable, 0.01 a tenth; 1.0 (the first pilot) makes the actors ignore their input.
+  # models the penalty's actor gradient at weight 1 is several times the -Q term's (benchmarks/smoothness_scale.py):
+  # 0.1 makes the two comparable, 0.01 a tenth; 1.0 makes the actors ignore their input.
   smooth:
     smoothness_coef: 0.1
     smoothness_steps: 3
@@ -91,7 +91,7 @@ variants:
     smoothness_coef: 1.0
     smoothness_steps: 3
   # smooth's actors were flat around o (where the PGD search starts) and decoded rho(o) all the same
-  # (README, "The smoothness regulariser"): these two close that gap in two ways
+  # (docs/results/robustness_simple_spread.md): these two close that gap in two ways
   smooth_consistent:  # the adversary's own perturbation is a candidate worst case of the term too
     smoothness_coef: 0.1
     smoothness_steps: 3
@@ -120,5 +120,5 @@ variants:
     clean_observation_prob: 0.5
     worst_case_steps: 5
     clean_rollouts_and_targets: true
-  # The recommended robust configuration (sb3_rmarl.rmarl.RECOMMENDED_OPTIONS; the robustness matrix in the README)
+  # The recommended robust configuration (sb3_rmarl.rmarl.RECOMMENDED_OPTIONS; the robustness pages of docs/results/)
   robust: *robust

@@ -17,12 +17,12 @@ of the uninterrupted run. It contains
   dynamic state (:mod:`sb3_rmarl.wrappers.env_state`: Monitor statistics, mpe2 world, env generators).
 
 A run state is taken between two steps: from a callback's ``_on_rollout_start`` (see
-:class:`~sb3_rmarl.common.callbacks.RunStateCheckpoint`) or after ``learn`` returned. MAPPO's rollout
+:class:`~sb3_rmarl.training.callbacks.RunStateCheckpoint`) or after ``learn`` returned. MAPPO's rollout
 buffer is therefore never stored: at those points it is empty (a new rollout starts) or consumed.
 A ``learn`` stopped in the middle of a step (a callback's ``_on_step`` returning ``False``: SB3 then
 drops that step's transition) cannot be resumed exactly, so :func:`save_run_state` refuses it; stop
-with :meth:`~sb3_rmarl.common.multi_agent.MultiAgentMixin.request_stop` (or
-:class:`~sb3_rmarl.common.interrupt.StopTrainingOnSignal`) instead.
+with :meth:`~sb3_rmarl.multi_agent.MultiAgentMixin.request_stop` (or
+:class:`~sb3_rmarl.training.interrupt.StopTrainingOnSignal`) instead.
 
 Layout and atomicity: ``<folder>/state_<n>/`` holds one complete run state, ``<folder>/LATEST``
 names the newest. Each save writes a new ``state_<n+1>/`` (every file fsynced), then replaces
@@ -53,8 +53,11 @@ from typing import Any
 import numpy as np
 import torch as th
 
+from sb3_rmarl.algorithms import ALGORITHMS
 from sb3_rmarl.common.save_util import atomic_write
 from sb3_rmarl.common.state_codec import StateDecoder, StateEncoder
+from sb3_rmarl.wrappers import make_marl_env
+from sb3_rmarl.wrappers.env_state import capture_vec_env_state, restore_vec_env_state
 
 RUN_STATE_FORMAT = "sb3_rmarl run state"
 RUN_STATE_VERSION = 1
@@ -73,9 +76,7 @@ _COUNTERS = (
 
 
 def _algorithms() -> dict[str, type]:
-    from sb3_rmarl import M3DDPG, MADDPG, MAPPO, RMARL  # local import: the algorithms import this package
-
-    return {cls.__name__: cls for cls in (MADDPG, M3DDPG, RMARL, MAPPO)}
+    return {cls.__name__: cls for cls in ALGORITHMS}
 
 
 def has_run_state(folder: str | os.PathLike) -> bool:
@@ -113,7 +114,6 @@ def save_run_state(model: Any, folder: str | os.PathLike, extra_envs: dict[str, 
             "stopped by a callback returning False): save from _on_rollout_start or after learn; stop with "
             "model.request_stop()"
         )
-    from sb3_rmarl.wrappers.env_state import capture_vec_env_state  # local import: wrappers import the library
 
     encoder = StateEncoder()
     state = {
@@ -239,7 +239,6 @@ def load_run_state(
             raise ValueError(f"run state {source!r}: {MODEL_FILE} and {STATE_FILE} are of different steps")
         if getattr(model, "replay_buffer", None) is not None:
             _load_replay_buffer(model, path / BUFFER_FILE)
-        from sb3_rmarl.wrappers.env_state import restore_vec_env_state  # local import: wrappers import the library
 
         decoder = StateDecoder(arrays, source)
         restore_vec_env_state(model.env, state["env"], decoder)
@@ -296,7 +295,6 @@ def _rebuild_env(spec: Any, source: str) -> Any:
         raise ValueError(
             f"run state {source!r} does not say how its env was built: pass env= (built with make_marl_env)"
         )
-    from sb3_rmarl.wrappers import make_marl_env  # local import: wrappers import the library
 
     return make_marl_env(**spec)
 

@@ -8,7 +8,7 @@ Usage (what ``zoo train`` does)::
         save_run_state(model, "run_state")
         sys.exit(signals.exit_status)
 
-The first signal only asks the model to stop (:meth:`~sb3_rmarl.common.multi_agent.MultiAgentMixin.request_stop`):
+The first signal only asks the model to stop (:meth:`~sb3_rmarl.multi_agent.MultiAgentMixin.request_stop`):
 ``learn`` returns at the start of the next collection, never inside a step or an update. A second
 signal gives the process back to the handlers it had before (Ctrl-C then raises ``KeyboardInterrupt``,
 SIGTERM ends it at once); the last run state written stays valid, since run states are written atomically.

@@ -21,6 +21,7 @@ from sb3_rmarl.common.batched import activation_name
 from sb3_rmarl.common.checkpointing import noise_to_json, require_json
 from sb3_rmarl.common.layout import AgentLayout, get_agent_layout
 from sb3_rmarl.perturbations import GradientAttack, LearnedAdversary, Perturbation, make_perturbation
+from sb3_rmarl.wrappers import make_marl_env
 
 
 def build_train_perturbation(spec: dict[str, Any] | Perturbation | None, layout: AgentLayout) -> Perturbation | None:
@@ -77,7 +78,6 @@ class MultiAgentMixin:
 
         Runs before SB3's own checks, which are bare asserts: a plain gym env gets a clear ValueError.
         """
-        from sb3_rmarl.wrappers import make_marl_env  # local: wrappers import the library
 
         if isinstance(env, str):
             env = make_marl_env(env, seed=seed)

@@ -9,8 +9,8 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_rmarl.common.resume import save_run_state
 from sb3_rmarl.common.validation import check_integer
+from sb3_rmarl.training.resume import save_run_state
 
 
 class EpisodeRecorder(BaseCallback):
@@ -63,7 +63,7 @@ class EpisodeRecorder(BaseCallback):
 
 
 class RunStateCheckpoint(BaseCallback):
-    """Write a run state (:func:`~sb3_rmarl.common.resume.save_run_state`) every ``save_freq`` steps.
+    """Write a run state (:func:`~sb3_rmarl.training.resume.save_run_state`) every ``save_freq`` steps.
 
     The run state is written at the first collection boundary at or after each multiple of
     ``save_freq`` (``_on_rollout_start``: between two steps, where a run resumes exactly), replacing

@@ -20,7 +20,9 @@ from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_rmarl.common.layout import AgentLayout
+from sb3_rmarl.maddpg import MADDPG
 from sb3_rmarl.perturbations.learned import LearnedAdversary, make_adversary_network
+from sb3_rmarl.wrappers import make_joint_env
 
 # Attackers train on short budgets: warm up less and update more often than the paper's agents.
 ATTACKER_DEFAULTS = {"learning_starts": 2_000, "batch_size": 256, "train_freq": 10}
@@ -91,9 +93,6 @@ def train_learned_attacker(
     :param maddpg_kwargs: arguments of the attackers' MADDPG (Table I values, except
         :data:`ATTACKER_DEFAULTS`: warm-up 2000 steps, batch 256, an update every 10 steps).
     """
-    from sb3_rmarl.maddpg import MADDPG  # local: the algorithms import this package
-    from sb3_rmarl.wrappers import make_joint_env
-
     continuous = isinstance(victim.action_space, spaces.Box)
     joint_env = make_joint_env(env_id, continuous_actions=continuous, env_kwargs=env_kwargs)
     attacker_env = DummyVecEnv([lambda: Monitor(AttackerEnv(joint_env, victim, radius, agents))])
