@@ -20,7 +20,7 @@ from stable_baselines3.common.logger import Logger
 from sb3_rmarl.common.batched import activation_name
 from sb3_rmarl.common.checkpointing import noise_to_json, require_json
 from sb3_rmarl.common.layout import AgentLayout, get_agent_layout
-from sb3_rmarl.perturbations import GradientAttack, LearnedAdversary, Perturbation, make_perturbation
+from sb3_rmarl.perturbations import LearnedAdversary, Perturbation, VictimAttack, make_perturbation
 from sb3_rmarl.wrappers import make_marl_env
 
 
@@ -29,8 +29,10 @@ def build_train_perturbation(spec: dict[str, Any] | Perturbation | None, layout:
     if spec is None:
         return None
     perturbation = make_perturbation(spec, layout)
-    if isinstance(perturbation, GradientAttack):
-        raise ValueError("train_perturbation must be noise or a learned adversary, not a gradient attack")
+    if isinstance(perturbation, VictimAttack):
+        raise ValueError(
+            f"train_perturbation must be noise or a learned adversary, not a {perturbation.name} attack on a victim"
+        )
     if perturbation.layout != layout:
         raise ValueError(f"train_perturbation is for the team {perturbation.layout.to_dict()}, not this env's")
     return perturbation

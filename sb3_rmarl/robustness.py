@@ -26,7 +26,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_rmarl.common.evaluation import evaluate_team
 from sb3_rmarl.common.reward_scale import has_paper_scale, to_paper_scale
-from sb3_rmarl.perturbations import GradientAttack, Perturbation, make_perturbation
+from sb3_rmarl.perturbations import Perturbation, VictimAttack, make_perturbation
 from sb3_rmarl.wrappers import PerturbedObservation, get_agent_layout, make_marl_env
 
 
@@ -130,7 +130,7 @@ def evaluate_robustness(
         played_env: VecEnv = env
         if attack is not None:
             perturbation = make_perturbation(attack, layout, victim=model)
-            if isinstance(perturbation, GradientAttack) and perturbation.victim is None:
+            if isinstance(perturbation, VictimAttack) and perturbation.victim is None:
                 perturbation.bind(model)
             played_env = PerturbedObservation(env, perturbation, seed=seed)
         evaluation = evaluate_team(model, played_env, n_episodes, deterministic=deterministic, seed=seed)

@@ -15,9 +15,11 @@ from sb3_rmarl.perturbations import (
     FGSM,
     GradientAttack,
     LearnedAdversary,
+    RandomSearchAttack,
     TruncatedNormal,
     UniformBall,
     make_adversary_network,
+    make_perturbation,
     sample_truncated_normal,
 )
 from sb3_rmarl.robustness import evaluate_robustness
@@ -146,6 +148,58 @@ def test_action_objective_changes_the_policy_more_than_noise(victim):
     assert change(GradientAttack(victim.layout, victim, 0.3, "action")) > 2 * change(UniformBall(victim.layout, 0.3))
 
 
+def test_gradient_free_search_finds_what_gradients_find_without_them(victim):
+    """The random search uses only the victim's outputs: it lowers the critic value below uniform noise, changes
+    the actions more than noise, and its candidates never leave the ball."""
+    obs = th.as_tensor(victim.replay_buffer.observations[:256, 0])
+    clean = _mean_q_under(victim, UniformBall(victim.layout, 0.0), obs)
+    uniform = _mean_q_under(victim, UniformBall(victim.layout, 0.5), obs)
+    search = RandomSearchAttack(victim.layout, victim, 0.5, "critic")
+    searched = _mean_q_under(victim, search, obs)
+    assert (searched < uniform).all() and (searched < clean).all()
+    with th.no_grad():
+        delta = search.delta(obs, th.Generator().manual_seed(3))
+        assert delta.abs().max() <= 1.0 and th.equal(delta, search.delta(obs, th.Generator().manual_seed(3)))
+        # more rounds never score worse: each round keeps the best point so far
+        policy = victim.policy
+        clean_p = policy.action_probabilities(policy.actor_output(obs))
+        short = RandomSearchAttack(victim.layout, victim, 0.5, "critic", rounds=1).delta(
+            obs, th.Generator().manual_seed(3)
+        )
+        scores = [search._scores(obs, d[None], clean_p)[0] for d in (short, delta)]
+        assert (scores[1] >= scores[0]).all()
+
+    def change(perturbation):
+        with th.no_grad():
+            attacked = policy.action_probabilities(
+                policy.actor_output(perturbation(obs, th.Generator().manual_seed(1)))
+            )
+        return (clean_p * (th.log(clean_p + 1e-8) - th.log(attacked + 1e-8))).sum(-1).mean()
+
+    action_search = make_perturbation({"name": "random_search", "objective": "action", "radius": 0.3}, victim.layout)
+    assert change(action_search.bind(victim)) > 2 * change(UniformBall(victim.layout, 0.3))
+    assert make_perturbation(action_search.to_config(), victim.layout).to_config() == action_search.to_config()
+
+
+def test_search_attack_spares_padding_and_unattacked_agents():
+    env = make_marl_env("simple_speaker_listener_v4", seed=0)
+    model = MADDPG("MlpPolicy", env, seed=0, learning_starts=100, batch_size=32).learn(200)
+    layout = get_agent_layout(env)
+    obs = th.as_tensor(model.replay_buffer.observations[:64, 0])
+    for objective in ("critic", "action"):
+        attack = RandomSearchAttack(layout, model, 0.7, objective, candidates=4, rounds=2, agents=["listener_0"])
+        perturbed = attack(obs, th.Generator().manual_seed(0))
+        assert th.equal(perturbed[:, 0], obs[:, 0])  # the speaker is not attacked
+        assert (perturbed - obs).abs().max() <= 0.7 + 1e-6 and not th.equal(perturbed, obs)
+        everyone = RandomSearchAttack(layout, model, 0.7, objective, candidates=4, rounds=2)(obs)
+        assert th.equal(everyone[:, 0, 3:], obs[:, 0, 3:])  # the speaker's padding (it observes 3 entries)
+        assert not th.equal(everyone[:, 0, :3], obs[:, 0, :3])
+    with pytest.raises(ValueError, match="random search candidates must be an integer >= 2, got 1"):
+        RandomSearchAttack(layout, model, candidates=1)
+    with pytest.raises(ValueError, match="random_search attack has no victim"):
+        RandomSearchAttack(layout)(obs)
+
+
 def test_gradient_attack_needs_a_victim_of_this_package():
     layout = get_agent_layout(make_marl_env("simple_spread_v3"))
     attack = GradientAttack(layout)
@@ -199,7 +253,7 @@ def test_training_under_chi_star_carries_the_exact_adversary_in_checkpoints(tmp_
     model.save(tmp_path / "maddpg_w_chi.zip")
     restored = MADDPG.load(tmp_path / "maddpg_w_chi.zip", env=env)
     assert th.equal(restored._actor_input(obs), expected)
-    with pytest.raises(ValueError, match="not a gradient attack"):
+    with pytest.raises(ValueError, match="not a pgd attack on a victim"):
         MADDPG("MlpPolicy", env, train_perturbation={"name": "pgd"})
     with pytest.raises(ValueError, match="use adversary_noise_std, not train_perturbation"):
         RMARL("MlpPolicy", env, train_perturbation={"name": "uniform"})

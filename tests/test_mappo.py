@@ -158,7 +158,7 @@ def test_training_under_chi_star_carries_the_exact_adversary(tmp_path):
     model.learn(100)
     model.save(tmp_path / "mappo_w_chi.zip")
     assert th.equal(MAPPO.load(tmp_path / "mappo_w_chi.zip", env=env)._actor_input(obs), expected)
-    with pytest.raises(ValueError, match="not a gradient attack"):
+    with pytest.raises(ValueError, match="not a pgd attack on a victim"):
         MAPPO("MlpPolicy", env, n_steps=25, batch_size=25, train_perturbation={"name": "pgd"})
 
 

@@ -178,12 +178,14 @@ def test_cli_train_continue_enjoy_evaluate_plot(tmp_path):
         "none",
         "noise",
         "pgd-critic",
+        "search-action",
         "-n",
         "2",
         "--output",
         str(tmp_path / "rob"),
     )
     assert "| RMARL (simple_spread_v3_1/simple_spread_v3.zip) |" in evaluated.stdout
+    assert "search-action (d=1)" in evaluated.stdout
     assert (tmp_path / "rob.csv").exists() and (tmp_path / "rob.json").exists()
 
     zoo("plot", "--env", "simple_spread_v3", "-f", logs, "--algos", "rmarl", "-o", str(tmp_path / "curves.png"))

@@ -174,7 +174,8 @@ class GroupedSubprocVecEnv(VecEnv):
         if not 1 <= n_workers <= n_envs:
             raise ValueError(f"n_workers must be between 1 and the number of envs ({n_envs}), got {n_workers}")
         if start_method is None:
-            # fork is not thread safe (https://github.com/DLR-RM/stable-baselines3/issues/217): forkserver where there is one, as SubprocVecEnv
+            # fork is not thread safe (https://github.com/DLR-RM/stable-baselines3/issues/217): forkserver where
+            # there is one, as SubprocVecEnv
             start_method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
         elif start_method not in mp.get_all_start_methods():
             raise ValueError(

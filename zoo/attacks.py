@@ -5,7 +5,20 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-ATTACK_NAMES = ("none", "noise", "uniform", "chi:<path>", "pgd-critic", "pgd-action", "fgsm-critic", "fgsm-action")
+ATTACK_NAMES = (
+    "none",
+    "noise",
+    "uniform",
+    "chi:<path>",
+    "pgd-critic",
+    "pgd-action",
+    "fgsm-critic",
+    "fgsm-action",
+    "search-critic",
+    "search-action",
+)
+# the command-line method names of the attacks on a victim -> their perturbation names
+_VICTIM_ATTACKS = {"pgd": "pgd", "fgsm": "fgsm", "search": "random_search"}
 
 
 def attack_config(spec: str, radius: float = 1.0) -> dict[str, Any] | None:
@@ -19,8 +32,8 @@ def attack_config(spec: str, radius: float = 1.0) -> dict[str, Any] | None:
     if spec.startswith("chi:") and len(spec) > 4:
         return {"name": "learned_adversary", "path": spec[4:]}
     method, _, objective = spec.partition("-")
-    if method in ("pgd", "fgsm") and objective in ("critic", "action"):
-        return {"name": method, "objective": objective, "radius": radius}
+    if method in _VICTIM_ATTACKS and objective in ("critic", "action"):
+        return {"name": _VICTIM_ATTACKS[method], "objective": objective, "radius": radius}
     raise ValueError(f"Unknown attack {spec!r}; valid attacks: {list(ATTACK_NAMES)}")
 
 

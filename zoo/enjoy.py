@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sb3_rmarl.perturbations import GradientAttack, make_perturbation
+from sb3_rmarl.perturbations import VictimAttack, make_perturbation
 from sb3_rmarl.wrappers import PerturbedObservation, get_agent_layout, make_marl_env
 from sb3_rmarl.zoo.attacks import attack_config, attack_label
 from sb3_rmarl.zoo.config import algorithm_class, check_env_id
@@ -46,7 +46,7 @@ def enjoy(args: argparse.Namespace) -> Path | None:
     attack = attack_config(args.attack, args.radius)
     if attack is not None:
         perturbation = make_perturbation(attack, get_agent_layout(env), victim=model)
-        if isinstance(perturbation, GradientAttack) and perturbation.victim is None:
+        if isinstance(perturbation, VictimAttack) and perturbation.victim is None:
             perturbation.bind(model)
         env = PerturbedObservation(env, perturbation, seed=args.seed)
     frames, returns = [], []

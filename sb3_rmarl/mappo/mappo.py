@@ -245,7 +245,8 @@ class MAPPO(CheckpointMixin, MultiAgentMixin, OnPolicyAlgorithm):
             self._update_info_buffer(infos, dones)
             n_steps += 1
             agent_rewards = self._training_rewards(infos)
-            # MPE episodes only truncate: bootstrap with the value of the final observation (https://github.com/DLR-RM/stable-baselines3/issues/633)
+            # MPE episodes only truncate: bootstrap with the value of the final observation
+            # (https://github.com/DLR-RM/stable-baselines3/issues/633)
             truncated = [
                 index
                 for index, done in enumerate(dones)

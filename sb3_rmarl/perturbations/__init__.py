@@ -12,8 +12,9 @@ from typing import Any
 
 from sb3_rmarl.common.layout import AgentLayout
 from sb3_rmarl.perturbations.base import Perturbation, TruncatedNormal, UniformBall, sample_truncated_normal
-from sb3_rmarl.perturbations.gradient import FGSM, GradientAttack
+from sb3_rmarl.perturbations.gradient import FGSM, GradientAttack, VictimAttack
 from sb3_rmarl.perturbations.learned import LearnedAdversary, make_adversary_network
+from sb3_rmarl.perturbations.search import RandomSearchAttack
 
 PERTURBATIONS: dict[str, type[Perturbation]] = {
     "truncated_normal": TruncatedNormal,
@@ -21,6 +22,7 @@ PERTURBATIONS: dict[str, type[Perturbation]] = {
     "learned_adversary": LearnedAdversary,
     "pgd": GradientAttack,
     "fgsm": FGSM,
+    "random_search": RandomSearchAttack,
 }
 
 
@@ -28,7 +30,8 @@ def make_perturbation(config: dict[str, Any] | Perturbation, layout: AgentLayout
     """Build a perturbation from a plain dict such as ``{"name": "truncated_normal", "std": 0.5}``.
 
     - ``{"name": "learned_adversary", "path": "chi.zip"}`` loads a saved adversary (chi*).
-    - ``{"name": "pgd", "objective": "critic", "steps": 10}`` attacks ``victim`` (or bind it later).
+    - ``{"name": "pgd", "objective": "critic", "steps": 10}`` attacks ``victim`` (or bind it later), as does
+      the gradient-free ``{"name": "random_search", "objective": "critic", "candidates": 16, "rounds": 8}``.
 
     :raises ValueError: unknown name or setting, invalid value, or an adversary of another team.
     """
@@ -67,7 +70,7 @@ def make_perturbation(config: dict[str, Any] | Perturbation, layout: AgentLayout
     unknown = sorted(set(settings) - valid)
     if unknown:
         raise ValueError(f"unknown settings {unknown} for perturbation {name!r}; valid: {sorted(valid)}")
-    if issubclass(cls, GradientAttack):
+    if issubclass(cls, VictimAttack):
         return cls(layout, victim=victim, **settings)
     return cls(layout, **settings)
 
@@ -76,10 +79,12 @@ __all__ = [
     "FGSM",
     "PERTURBATIONS",
     "GradientAttack",
+    "RandomSearchAttack",
     "LearnedAdversary",
     "Perturbation",
     "TruncatedNormal",
     "UniformBall",
+    "VictimAttack",
     "make_adversary_network",
     "make_perturbation",
     "sample_truncated_normal",

@@ -28,7 +28,72 @@ OBJECTIVES = ("action", "critic")
 _CHOICE_HEADS = ("gumbel_softmax", "categorical")
 
 
-class GradientAttack(Perturbation):
+class VictimAttack(Perturbation):
+    """A perturbation computed from a victim model's outputs (the victim can be bound after construction).
+
+    :param layout: the team layout.
+    :param victim: the attacked model (an algorithm of this package); can be bound later with
+        :meth:`bind`, e.g. to attack the model an ``EvalCallback`` evaluates.
+    :param radius: the ball radius ``d``.
+    :param objective: ``"action"`` or ``"critic"`` (see the module docstring).
+    :param agents: attacked agents (default: all).
+    """
+
+    name = "victim_attack"
+
+    def __init__(
+        self,
+        layout: AgentLayout,
+        victim: Any = None,
+        radius: float = 1.0,
+        objective: str = "action",
+        agents: list[str] | None = None,
+    ):
+        super().__init__(layout, radius, agents)
+        if objective not in OBJECTIVES:
+            raise ValueError(f"Unknown attack objective {objective!r}; valid objectives: {list(OBJECTIVES)}")
+        self.objective = objective
+        self.victim = None
+        if victim is not None:
+            self.bind(victim)
+
+    def bind(self, victim: Any) -> VictimAttack:
+        """Attack ``victim`` from now on; returns ``self``."""
+        policy = getattr(victim, "policy", None)
+        if not hasattr(policy, "actor_output"):
+            raise ValueError(
+                f"{self.name} attacks need a victim of sb3_rmarl (MADDPG, M3DDPG, RMARL, MAPPO), not {victim!r}"
+            )
+        if self.objective == "critic" and not hasattr(policy, "q_values"):
+            raise ValueError(f"the critic objective needs a victim with centralized critics, {victim!r} has none")
+        self.victim = victim
+        return self
+
+    def _require_victim(self) -> Any:
+        if self.victim is None:
+            raise ValueError(f"this {self.name} attack has no victim: call attack.bind(model) first")
+        return self.victim.policy
+
+    def _joint_actions(self, probabilities: th.Tensor, others: th.Tensor) -> th.Tensor:
+        """``[n_agents, batch, n_agents, act]``: critic i sees agent i's row of ``probabilities``, the others'
+        rows of ``others``."""
+        n_agents = self.layout.n_agents
+        own_slot = th.eye(n_agents, dtype=th.bool, device=probabilities.device).view(n_agents, 1, n_agents, 1)
+        return th.where(own_slot, probabilities[None], others[None])
+
+    def _action_change(self, probabilities: th.Tensor, clean_probabilities: th.Tensor) -> th.Tensor:
+        """Per sample and agent ``[batch, n_agents]``: the KL from the clean choice distribution, or the
+        squared change of the action for other heads."""
+        if self.victim.policy.action_head in _CHOICE_HEADS:
+            log_ratio = th.log(clean_probabilities + 1e-8) - th.log(probabilities + 1e-8)
+            return (clean_probabilities * log_ratio).sum(-1)
+        return (probabilities - clean_probabilities).pow(2).sum(-1)
+
+    def _base_config(self) -> dict[str, Any]:
+        return {"objective": self.objective, **super()._base_config()}
+
+
+class GradientAttack(VictimAttack):
     """Projected gradient attack (PGD; FGSM is one full-size step) against ``victim``.
 
     :param layout: the team layout.
@@ -56,49 +121,24 @@ class GradientAttack(Perturbation):
         random_start: bool = True,
         agents: list[str] | None = None,
     ):
-        super().__init__(layout, radius, agents)
-        if objective not in OBJECTIVES:
-            raise ValueError(f"Unknown attack objective {objective!r}; valid objectives: {list(OBJECTIVES)}")
+        super().__init__(layout, victim, radius, objective, agents)
         check_integer("attack steps", steps, 1)
         if step_size is not None:
             check_number("attack step_size", step_size, positive=True)
-        self.objective, self.steps, self.random_start = objective, steps, bool(random_start)
+        self.steps, self.random_start = steps, bool(random_start)
         self.step_size = float(step_size) if step_size is not None else 2.5 / steps
-        self.victim = None
-        if victim is not None:
-            self.bind(victim)
-
-    def bind(self, victim: Any) -> GradientAttack:
-        """Attack ``victim`` from now on; returns ``self``."""
-        policy = getattr(victim, "policy", None)
-        if not hasattr(policy, "actor_output"):
-            raise ValueError(
-                f"gradient attacks need a victim of sb3_rmarl (MADDPG, M3DDPG, RMARL, MAPPO), not {victim!r}"
-            )
-        if self.objective == "critic" and not hasattr(policy, "q_values"):
-            raise ValueError(f"the critic objective needs a victim with centralized critics, {victim!r} has none")
-        self.victim = victim
-        return self
 
     def _objective(self, obs: th.Tensor, perturbed: th.Tensor, clean_probabilities: th.Tensor) -> th.Tensor:
         """The quantity the attack ascends (summed over the batch and the agents)."""
         policy = self.victim.policy
         probabilities = policy.action_probabilities(policy.actor_output(perturbed))
         if self.objective == "action":
-            if policy.action_head in _CHOICE_HEADS:
-                log_ratio = th.log(clean_probabilities + 1e-8) - th.log(probabilities + 1e-8)
-                return (clean_probabilities * log_ratio).sum()
-            return (probabilities - clean_probabilities).pow(2).sum()
-        n_agents = self.layout.n_agents
-        own_slot = th.eye(n_agents, dtype=th.bool, device=obs.device).view(n_agents, 1, n_agents, 1)
-        joint = th.where(own_slot, probabilities[None], probabilities.detach()[None])
-        return -policy.q_values(obs, joint).sum()
+            return self._action_change(probabilities, clean_probabilities).sum()
+        return -policy.q_values(obs, self._joint_actions(probabilities, probabilities.detach())).sum()
 
     def delta(self, obs: th.Tensor, generator: th.Generator | None = None) -> th.Tensor:
-        if self.victim is None:
-            raise ValueError("this gradient attack has no victim: call attack.bind(model) first")
+        policy = self._require_victim()
         mask = self.obs_mask.to(obs.device)
-        policy = self.victim.policy
         obs = obs.detach()
         if self.random_start:
             delta = (th.rand(obs.shape, generator=generator).to(obs.device) * 2.0 - 1.0) * mask
@@ -122,7 +162,6 @@ class GradientAttack(Perturbation):
     def to_config(self) -> dict[str, Any]:
         return {
             "name": self.name,
-            "objective": self.objective,
             "steps": self.steps,
             "step_size": self.step_size,
             "random_start": self.random_start,
@@ -158,4 +197,4 @@ class FGSM(GradientAttack):
         return (start + super().delta(shifted, generator)).clamp(-1.0, 1.0)
 
     def to_config(self) -> dict[str, Any]:
-        return {"name": self.name, "objective": self.objective, **self._base_config()}
+        return {"name": self.name, **self._base_config()}
