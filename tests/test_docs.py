@@ -13,9 +13,9 @@ MONTH = (
     r"|oct(?:ober)?|nov(?:ember)?|dec(?:ember)?)\b"
 )
 FORBIDDEN = re.compile(
-    r"\bissue[ -]?#?\d+"  # a ticket number ("issue 10", "issue-8", "issue #3"); links to other projects are URLs
+    r"\bissue[ -]?#?\d+"  # a work item's number; links to other projects' trackers are URLs, which do not match
     r"|\btickets?\b"
-    r"|\bsessions?\b"  # work sessions ("the third session")
+    r"|\bsessions?\b"  # the periods the work was done in
     rf"|\b\d{{1,2}} {MONTH}"  # dated events ("16 Dec")
     rf"|{MONTH} \d{{1,2}}\b",
     re.IGNORECASE,

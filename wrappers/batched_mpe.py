@@ -166,8 +166,10 @@ class BatchedMPEVecEnv(VecEnv):
         self._all_movable = bool(movable.all())
         self._moves = movable
         self._speakers = np.flatnonzero(speaks)
-        # a speaking agent's utterance follows its movement entries in a continuous action
-        self._comm_offset = np.where(movable[self._speakers], _MOVE_DIM, 0)
+        # a speaking agent's utterance follows its movement entries in a continuous action: the speakers
+        # grouped by where it starts (at most two groups: speakers that move, speakers that do not)
+        offsets = np.where(movable[self._speakers], _MOVE_DIM, 0)
+        self._comm_groups = [(self._speakers[offsets == offset], int(offset)) for offset in np.unique(offsets)]
         # mpe2's _set_action: sensitivity 5.0 unless the agent has its own acceleration
         self._sensitivity = np.array([5.0 if agent.accel is None else float(agent.accel) for agent in agents])
         self._mass = np.array([float(agent.mass) for agent in agents])
@@ -351,8 +353,8 @@ class BatchedMPEVecEnv(VecEnv):
             forces[:, moving, 0] += actions[:, moving, 2] - actions[:, moving, 1]
             forces[:, moving, 1] += actions[:, moving, 4] - actions[:, moving, 3]
             # an utterance is the (clipped, float32) entries after the movement ones, as they are
-            for speaker, offset in zip(speakers.tolist(), self._comm_offset.tolist()):
-                self._world.comm[:, speaker] = actions[:, speaker, offset : offset + self._dim_c]
+            for group, offset in self._comm_groups:
+                self._world.comm[:, group] = actions[:, group, offset : offset + self._dim_c]
         else:
             if actions.dtype.kind == "f" and not np.all(np.isfinite(actions) & (actions == np.round(actions))):
                 raise ValueError("discrete actions must hold whole numbers")

@@ -73,14 +73,16 @@ class BatchedScenario:
     modeled_kwargs: ClassVar[frozenset[str]] = frozenset({"max_cycles", "continuous_actions", "dynamic_rescaling"})
     # reset_world draws the goal landmark (np_random.integers(n_landmarks)) before the positions
     draws_goal: ClassVar[bool] = False
+    # the rewards blend each agent's with a global one by mpe2's local_ratio (simple_spread does)
+    blends_rewards: ClassVar[bool] = False
 
     def __init__(self, raw: Any, max_obs_dim: int) -> None:
         world = raw.world
         self.n_agents, self.n_landmarks, self.dim_c = len(world.agents), len(world.landmarks), int(world.dim_c)
         self.max_obs_dim = max_obs_dim
         self.problems: list[str] = []
-        if raw.local_ratio is not None:
-            self.problems.append("a local_ratio (rewards blended with a global reward)")
+        if (raw.local_ratio is not None) != self.blends_rewards:
+            self.problems.append(f"local_ratio={raw.local_ratio!r}, but {self.name} rewards are modelled without it")
 
     def obs_dims(self) -> tuple[int, ...]:
         """The observation length of each agent, to check against mpe2's spaces."""
@@ -104,13 +106,13 @@ class SimpleSpread(BatchedScenario):
 
     name = "simple_spread_v3"
     modeled_kwargs = BatchedScenario.modeled_kwargs | {"N", "local_ratio", "terminate_on_success"}
+    blends_rewards = True
 
     def __init__(self, raw: Any, max_obs_dim: int) -> None:
         super().__init__(raw, max_obs_dim)
-        self.problems = []  # simple_spread blends its rewards with a local_ratio
         scenario = raw.scenario
-        if raw.local_ratio is None or getattr(scenario, "curriculum", False):
-            self.problems.append("no local_ratio or a curriculum")
+        if getattr(scenario, "curriculum", False):
+            self.problems.append("a curriculum")
         self.local_ratio = float(raw.local_ratio or 0.0)
         self.terminate_on_success = bool(scenario.terminate_on_success)
         self.capture_radius = float(scenario.CAPTURE_RADIUS)
@@ -234,18 +236,20 @@ class SimplePush(BatchedScenario):
 
     def evaluate(self, world: ParticleWorld) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         offsets = world.landmark_offsets()
-        to_goal = distance(world.goal_offsets(offsets))  # [n_envs, n_agents]
+        goal = world.goal_offsets(offsets)
+        to_goal = distance(goal)  # [n_envs, n_agents]
         rewards = np.empty_like(to_goal)
         rewards[:, self.good] = -to_goal[:, self.good]
         # the adversary: the nearest good agent's distance to the goal minus its own
         nearest_good = to_goal[:, self.good].min(axis=1)
         rewards[:, self.adversaries] = nearest_good[:, None] - to_goal[:, self.adversaries]
-        return rewards, self._fill(world, offsets), None
+        return rewards, self._fill(world, offsets, goal), None
 
     def observe(self, world: ParticleWorld) -> np.ndarray:
-        return self._fill(world, world.landmark_offsets())
+        offsets = world.landmark_offsets()
+        return self._fill(world, offsets, world.goal_offsets(offsets))
 
-    def _fill(self, world: ParticleWorld, offsets: np.ndarray) -> np.ndarray:
+    def _fill(self, world: ParticleWorld, offsets: np.ndarray, goal: np.ndarray) -> np.ndarray:
         obs = self._observations(world)
         n_envs = len(world.goal)
         others = world.agent_pos[:, self.others] - world.agent_pos[:, :, None, :]
@@ -258,7 +262,7 @@ class SimplePush(BatchedScenario):
         # good agent: [p_vel, goal - agent, own colour, landmark - agent ..., landmark colours ..., other - agent ...]
         good = self.good
         obs[:, good, 0:2] = world.agent_vel[:, good]
-        obs[:, good, 2:4] = world.goal_offsets(offsets)[:, good]
+        obs[:, good, 2:4] = goal[:, good]
         obs[:, good, 4:7] = self.good_colors[world.goal][:, None, :]
         obs[:, good, 7 : 7 + n_l] = offsets[:, good].reshape(n_envs, len(good), -1)
         colors = 7 + n_l + 3 * self.n_landmarks
