@@ -77,6 +77,17 @@ CONFIGS: dict[str, dict[str, Any]] = {
         "timesteps": 100_000,
         "kwargs": {"n_steps": 256, "batch_size": 512, "n_epochs": 5, "learning_rate": 3e-4, "gamma": 0.99},
     },
+    "maddpg_navigation": {
+        "algo": "maddpg",
+        "env": NAVIGATION,
+        "env_kwargs": {"n_agents": 2, "max_steps": 50},
+        "n_envs": 10,
+        "eval_envs": 10,
+        "eval_episodes": 100,  # its returns vary with the start positions: more episodes for a tight interval
+        "timesteps": 40_000,
+        "noise_std": 0.3,
+        "kwargs": {**OFF_POLICY, "learning_starts": 1_000},
+    },
     "rmarl_navigation": {
         "algo": "rmarl",
         "env": NAVIGATION,

@@ -19,6 +19,7 @@ from sb3_rmarl.zoo.paper_report import (
     timing_lines,
     to_markdown,
 )
+from sb3_rmarl.zoo.reproduce import plan_grid
 
 ROOT = Path(__file__).resolve().parent.parent
 ENV = "simple_spread_v3"
@@ -157,3 +158,18 @@ def test_the_committed_results_pages_are_what_their_data_gives():
     results_pages = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(results_pages)
     assert results_pages.main(["--check"]) == 0
+
+
+def test_a_competitive_scenario_plans_no_mappo_rows_and_its_claims_do_not_wait_for_them():
+    algos, seeds = ["rmarl", "maddpg", "m3ddpg", "mappo"], [0, 1]
+    summary = summary_with([-10.0, -10.5], [-14.0, -14.2])
+    push = summary["simple_push_v3"] = summary.pop(ENV)
+    for section in ("train", "test"):
+        for label in [label for label in push[section] if label.startswith("MAPPO")]:
+            del push[section][label]
+    verdicts = claim_verdicts(summary, "simple_push_v3", algos, seeds)
+    assert {verdict["verdict"] for verdict in verdicts.values()} == {HOLDS}
+    assert all("MAPPO" not in label for verdict in verdicts.values() for label in verdict["comparisons"])
+    plan = plan_grid(["simple_push_v3", ENV], algos, [0])
+    assert {job.algo for job in plan if job.env_id == "simple_push_v3"} == {"rmarl", "maddpg", "m3ddpg"}
+    assert "mappo" in {job.algo for job in plan if job.env_id == ENV}

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from sb3_rmarl.common.reward_scale import PAPER_TEST_REWARDS, PAPER_TEST_STDS, PAPER_TRAIN_REWARDS, to_paper_scale
-from sb3_rmarl.wrappers.registry import reward_scale_of
+from sb3_rmarl.wrappers.registry import is_cooperative, reward_scale_of
 
 ALGO_LABELS = {"rmarl": "RMARL", "maddpg": "MADDPG", "m3ddpg": "M3DDPG", "mappo": "MAPPO"}
 CONDITION_SUFFIX = {"clean": "", "noise": " w/ N", "chi": " w/ chi*", "adversary": ""}
@@ -177,6 +177,13 @@ def paired_difference(ours: dict[str, Any], rival: dict[str, Any], key: str = "p
     }
 
 
+def scenario_algos(env_id: str, algos: list[str]) -> list[str]:
+    """The algorithms of ``algos`` the protocol runs on ``env_id``: the paper runs MAPPO on the cooperative
+    scenarios only ("MAPPO only works in fully cooperative tasks")."""
+    cooperative = is_cooperative(env_id)  # builds the env where its teams are a function of its agents
+    return [algo for algo in algos if algo != "mappo" or cooperative]
+
+
 def planned_labels(algos: list[str]) -> dict[str, set[str]]:
     """The row labels a grid of ``algos`` plans, per section (``train``, ``test``)."""
     rows = table_rows(algos)
@@ -216,7 +223,7 @@ def claim_verdicts(
         if algos is not None:
             planned = {ours_label} | {
                 label
-                for label in planned_labels(algos)[section]
+                for label in planned_labels(scenario_algos(env_id, algos))[section]
                 if not label.startswith("RMARL") and label.endswith(suffixes)
             }
             unfinished = sorted(

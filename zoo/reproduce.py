@@ -27,7 +27,6 @@ from pathlib import Path
 from typing import Any
 
 from sb3_rmarl.robustness import evaluate_robustness
-from sb3_rmarl.wrappers import is_cooperative
 from sb3_rmarl.zoo import grid, paper_report
 from sb3_rmarl.zoo.attacks import attack_config
 from sb3_rmarl.zoo.config import (
@@ -124,12 +123,10 @@ def plan_grid(env_ids: Iterable[str], algos: Iterable[str], seeds: Iterable[int]
     trains_first = [Job("train", env_id, "rmarl", "adversary", seed) for env_id in env_ids for seed in seeds]
     tests: list[Job] = []
     for env_id in env_ids:
-        cooperative = is_cooperative(env_id)  # builds the env where its teams are a function of its agents
+        baselines = [algo for algo in paper_report.scenario_algos(env_id, algos) if algo != "rmarl"]
         for seed in seeds:
             trains = [Job("train", env_id, "rmarl", "adversary", seed)]
-            for algo in algos:
-                if algo == "rmarl" or (algo == "mappo" and not cooperative):
-                    continue  # the paper runs MAPPO on the cooperative scenarios only
+            for algo in baselines:
                 trains += [Job("train", env_id, algo, condition, seed) for condition in BASELINE_CONDITIONS]
             trains_first += trains[1:]
             for train in trains:
