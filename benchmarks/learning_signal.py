@@ -13,12 +13,19 @@ baselines by more than three times the sum of their 95% confidence half-widths (
 tests), and above it by more than the larger standard deviation of their episode returns. Results go to
 ``benchmarks/results/learning_signal/<run><tag>.json``: the configuration, the three evaluations (mean, std,
 ci95, every episode's return), the margin, both verdicts, the training time (evaluations excluded) and a
-learning curve (5 evaluation episodes every ``--curve-every`` steps); ``summary.md`` there tabulates them all.
+learning curve (5 evaluation episodes every ``--curve-every`` steps, on other seeds than the final evaluation's);
+``summary.md`` there tabulates them all.
+
+A run whose configuration sets ``"keep": "best"`` keeps the policy of its best learning-curve point, as SB3's
+``EvalCallback(best_model_save_path=...)`` and rl-baselines3-zoo's ``best_model`` do (the curve's episodes choose
+it, the final evaluation's unseen episodes score it); its JSON also holds the last policy's evaluation
+(``trained_last``), so what the choice adds is on record.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import time
 from pathlib import Path
@@ -45,6 +52,8 @@ WALKER_OFF_POLICY = {
     "learning_starts": 1_000,
     "buffer_size": 100_000,
 }
+# off-policy walkers stand up and fall again: keep the best curve point, as rl-baselines3-zoo keeps best_model
+WALKER_SELECTION = {"keep": "best", "curve_every": 5_000, "curve_episodes": 10}
 
 CONFIGS: dict[str, dict[str, Any]] = {
     "maddpg_multiwalker": {
@@ -54,6 +63,7 @@ CONFIGS: dict[str, dict[str, Any]] = {
         "n_envs": 1,
         "timesteps": 80_000,
         "noise_std": 0.1,
+        **WALKER_SELECTION,
         "kwargs": {**WALKER_OFF_POLICY},
     },
     "rmarl_multiwalker": {
@@ -61,8 +71,9 @@ CONFIGS: dict[str, dict[str, Any]] = {
         "env": MULTIWALKER,
         "env_kwargs": {},
         "n_envs": 1,
-        "timesteps": 80_000,
+        "timesteps": 60_000,
         "noise_std": 0.1,
+        **WALKER_SELECTION,
         "kwargs": {
             **WALKER_OFF_POLICY,
             "gda_steps": 2,
@@ -152,12 +163,14 @@ def verdict(trained: TeamEvaluation, random_policy: TeamEvaluation, untrained: T
 
 
 class LearningCurve(BaseCallback):
-    """A few evaluation episodes of the deterministic policy every ``every`` training steps (not timed)."""
+    """A few evaluation episodes of the deterministic policy every ``every`` training steps (not timed); the
+    policy's parameters at the best point so far in ``best_state``."""
 
     def __init__(self, config: dict[str, Any], every: int, episodes: int, seed: int) -> None:
         super().__init__()
         self.config, self.every, self.episodes, self.seed = config, every, episodes, seed
         self.next, self.points, self.eval_seconds = every, [], 0.0
+        self.best_mean, self.best_timesteps, self.best_state = -np.inf, 0, None
 
     def _on_step(self) -> bool:
         if self.every > 0 and self.num_timesteps >= self.next:
@@ -166,6 +179,9 @@ class LearningCurve(BaseCallback):
             evaluation = evaluate(self.model, self.config, self.episodes, self.seed)
             self.eval_seconds += time.perf_counter() - start
             self.points.append({"timesteps": self.num_timesteps, "mean": evaluation.mean, "std": evaluation.std})
+            if evaluation.mean > self.best_mean:
+                self.best_mean, self.best_timesteps = evaluation.mean, self.num_timesteps
+                self.best_state = copy.deepcopy(self.model.policy.state_dict())
             print(f"  {self.num_timesteps} steps: {evaluation.mean:.1f} (std {evaluation.std:.1f})", flush=True)
         return True
 
@@ -176,11 +192,18 @@ def run(name: str, config: dict[str, Any], seed: int, episodes: int, curve_every
     episodes = config.get("eval_episodes", episodes)
     random_policy = evaluate(None, config, episodes, eval_seed)
     untrained = evaluate(model, config, episodes, eval_seed)
-    curve = LearningCurve(config, curve_every, max(5, config.get("eval_envs", 1)), eval_seed)
+    # the curve's episodes are not the final evaluation's: a policy it chooses is scored on unseen episodes
+    curve_episodes = config.get("curve_episodes", max(5, config.get("eval_envs", 1)))
+    curve_every = config.get("curve_every", curve_every)
+    curve = LearningCurve(config, curve_every, curve_episodes, eval_seed + 100_000)
     start = time.perf_counter()
     model.learn(config["timesteps"], callback=curve)
     seconds = time.perf_counter() - start - curve.eval_seconds
-    trained = evaluate(model, config, episodes, eval_seed)
+    trained = last = evaluate(model, config, episodes, eval_seed)
+    keep_best = config.get("keep") == "best" and curve.best_state is not None
+    if keep_best:
+        model.policy.load_state_dict(curve.best_state)
+        trained = evaluate(model, config, episodes, eval_seed)
     result = {
         "run": name,
         "seed": seed,
@@ -190,6 +213,8 @@ def run(name: str, config: dict[str, Any], seed: int, episodes: int, curve_every
         "random": summary(random_policy),
         "untrained": summary(untrained),
         "trained": summary(trained),
+        "kept": f"best curve point ({curve.best_timesteps} steps)" if keep_best else "last",
+        **({"trained_last": summary(last)} if keep_best else {}),
         **verdict(trained, random_policy, untrained),
     }
     print(
@@ -202,6 +227,11 @@ def run(name: str, config: dict[str, Any], seed: int, episodes: int, curve_every
     return result
 
 
+def kept_last(result: dict[str, Any]) -> str:
+    last = result.get("trained_last")
+    return "" if last is None else f" (last: {last['mean']:.1f} ({last['ci95']:.1f}))"
+
+
 def table(folder: Path) -> str:
     """The markdown table of every result in ``folder`` (``summary.md``, rewritten after each run)."""
     lines = [
@@ -211,8 +241,8 @@ def table(folder: Path) -> str:
         "the deterministic policy on the same seeded evaluation episodes; a signal is the margin over the better",
         "baseline beyond 3x the summed CIs, and beyond the larger std of the episode returns.",
         "",
-        "| run | env | steps | train s | random | untrained | trained | margin | signal (CI / std) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| run | env | steps | train s | random | untrained | trained | policy kept | margin | signal (CI / std) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for path in sorted(folder.glob("*.json")):
         result = json.loads(path.read_text())
@@ -224,6 +254,7 @@ def table(folder: Path) -> str:
         lines.append(
             f"| {path.stem} | `{result['config']['env']}` | {result['config']['timesteps']} | "
             f"{result['train_seconds']:.0f} | {cell('random')} | {cell('untrained')} | {cell('trained')} | "
+            f"{result.get('kept', 'last')}{kept_last(result)} | "
             f"{result['margin']:.1f} | {verdicts} |"
         )
     return "\n".join(lines) + "\n"

@@ -15,6 +15,7 @@ from sb3_rmarl.zoo.paper_report import (
     NOT_RUN,
     calibration_lines,
     claim_verdicts,
+    coadaptation_lines,
     paired_difference,
     timing_lines,
     to_markdown,
@@ -173,3 +174,19 @@ def test_a_competitive_scenario_plans_no_mappo_rows_and_its_claims_do_not_wait_f
     plan = plan_grid(["simple_push_v3", ENV], algos, [0])
     assert {job.algo for job in plan if job.env_id == "simple_push_v3"} == {"rmarl", "maddpg", "m3ddpg"}
     assert "mappo" in {job.algo for job in plan if job.env_id == ENV}
+
+
+def test_the_coadaptation_table_reads_rmarl_clean_against_its_own_chi_paired_over_seeds():
+    summary = summary_with([-40.0, -41.0, -40.5], [-50.0, -51.0, -50.2])
+    summary[ENV]["test"]["RMARL w/ chi*"] = entry([-40.0, -41.0, -40.5])
+    summary[ENV]["test"]["RMARL (clean)"] = entry([-60.0, -62.0, -61.0])
+    summary[ENV]["test"]["MADDPG"] = entry([-45.0, -46.0, -45.5])
+    text = "\n".join(coadaptation_lines(summary))
+    difference = paired_difference(summary[ENV]["test"]["RMARL (clean)"], summary[ENV]["test"]["RMARL w/ chi*"])
+    assert difference["difference"] == pytest.approx(-20.5)
+    assert f"| {ENV} | -40.50 [+-" in text and f"{difference['difference']:+.2f} [+-{difference['ci95']:.2f}]" in text
+    assert "co-adapted: worse without its adversary" in text
+    summary[ENV]["test"]["RMARL (clean)"] = entry([-40.0, -41.5, -40.0])  # a paired interval across zero
+    assert "no clear difference" in "\n".join(coadaptation_lines(summary))
+    del summary[ENV]["test"]["RMARL (clean)"]
+    assert coadaptation_lines(summary) == []

@@ -454,8 +454,56 @@ def to_markdown(
             if body:
                 lines += [f"## {TABLE_TITLES[table]} ({scale} scale)", ""]
                 lines += ["| | " + " | ".join(envs) + " |", "|---|" + "---|" * len(envs), *body, ""]
+    lines += coadaptation_lines(summary)
     lines += timing_lines(summary, wall_time_s, n_workers)
     return "\n".join(lines)
+
+
+def coadaptation_lines(summary: dict[str, Any]) -> list[str]:
+    """RMARL tested with and without the adversary it trained against, beside clean MADDPG: where its clean test
+    is clearly below its test under its own chi*, its actors are tuned to the observations that adversary
+    makes, and Table III's noise (far from both) finds them off the distribution they trained on."""
+    lines = [
+        "## RMARL with and without its own adversary (mpe2 scale)",
+        "",
+        "Mean over seeds [95% CI]; difference = RMARL tested clean minus RMARL tested under its own chi*, paired "
+        "over seeds. Clearly below zero: the actors do better under the adversary they trained against than on "
+        "clean observations, i.e. they co-adapted to it.",
+        "",
+        "| scenario | RMARL training (under its adversary) | RMARL test under its chi* | RMARL test clean | "
+        "MADDPG test clean | clean minus own chi* [95% CI] | reading |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    rows = 0
+    for env_id, sections in summary.items():
+        entries = (
+            sections["train"].get("RMARL"),
+            sections["test"].get("RMARL w/ chi*"),
+            sections["test"].get("RMARL (clean)"),
+            sections["test"].get("MADDPG"),
+        )
+        if any(entry is None for entry in entries[1:3]):
+            continue
+        cells = []
+        for entry in entries:
+            ci = None if entry is None else ci95_over_seeds(entry["per_seed_mean"])
+            cells.append("-" if entry is None else f"{entry['mean']:.2f}" + ("" if ci is None else f" [+-{ci:.2f}]"))
+        difference = paired_difference(entries[2], entries[1], "per_seed_mean")
+        if difference["difference"] is None:
+            continue
+        ci = difference["ci95"]
+        if ci is not None and difference["difference"] + ci < 0:
+            reading = "co-adapted: worse without its adversary"
+        elif ci is not None and difference["difference"] - ci > 0:
+            reading = "better clean than under its adversary"
+        else:
+            reading = "no clear difference"
+        interval = "no CI: one seed" if ci is None else f"+-{ci:.2f}"
+        lines.append(
+            f"| {env_id} | " + " | ".join(cells) + f" | {difference['difference']:+.2f} [{interval}] | {reading} |"
+        )
+        rows += 1
+    return [*lines, ""] if rows else []
 
 
 def _played_in(n_envs: int) -> str:
