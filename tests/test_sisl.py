@@ -312,7 +312,9 @@ def _learning_signal_module():
 def _check_result(result):
     """A result's numbers agree with its episode returns, and its verdicts with its numbers."""
     evaluations = {name: result[name] for name in ("random", "untrained", "trained")}
-    for evaluation in evaluations.values():
+    # a run that keeps its best curve point also holds its last policy's evaluation
+    assert ("trained_last" in result) == result.get("kept", "last").startswith("best curve point")
+    for evaluation in (*evaluations.values(), *([result["trained_last"]] if "trained_last" in result else [])):
         returns = np.asarray(evaluation["returns"])
         assert evaluation["mean"] == pytest.approx(returns.mean(), abs=1e-3)
         assert evaluation["std"] == pytest.approx(returns.std(), abs=1e-3)

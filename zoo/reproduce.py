@@ -210,7 +210,9 @@ def test_job(job: Job, settings: Settings) -> bool:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--envs", nargs="+", default=["simple_spread_v3"], help="mpe2 scenario ids")
+    parser.add_argument(
+        "--envs", nargs="+", default=["simple_spread_v3"], help="registered env ids (the paper's are mpe2 scenarios)"
+    )
     parser.add_argument("--algos", nargs="+", default=list(PAPER_ALGOS), help="rmarl plus any of maddpg m3ddpg mappo")
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1])
     parser.add_argument(

@@ -1025,7 +1025,9 @@ def plot_frontier(by_radius: dict[str, dict[str, Any]], path: Path, actions: str
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--envs", nargs="+", default=["simple_spread_v3"], help="mpe2 scenario ids")
+    parser.add_argument(
+        "--envs", nargs="+", default=["simple_spread_v3"], help="registered env ids (the paper's are mpe2 scenarios)"
+    )
     parser.add_argument(
         "--victims", nargs="+", default=["maddpg", "m3ddpg", "rmarl"], help="algo or algo:variant (YAML variants)"
     )

@@ -64,7 +64,7 @@ simple_world_comm_v3:
 # (rl-baselines3-zoo's keys); MADDPG's settings of benchmarks/learning_signal.py with a small radius and
 # 2 GDA steps, not yet shown to reach a learning signal: a starting point
 sisl/multiwalker_v10:
-  n_timesteps: 80000
+  n_timesteps: 60000
   learning_rate: 0.0005
   gamma: 0.99
   tau: 0.005
