@@ -15,11 +15,17 @@ in half and the rerun continues exactly.
 from __future__ import annotations
 
 import json
+import multiprocessing
+import os
 import signal
 import time
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
+
+import torch as th
+import yaml
 
 from sb3_rmarl.common.save_util import atomic_write
 
@@ -57,8 +63,6 @@ def run_job(job: Any, settings: Any) -> dict[str, Any]:
     ``status`` is ``done`` (its result file is written), ``interrupted`` (a stop was requested; a
     training saved its run state) or ``failed`` (with ``error``: one line).
     """
-    import torch as th
-
     th.set_num_threads(max(settings.threads, 1))
     start = time.perf_counter()
     try:
@@ -91,9 +95,6 @@ class LocalBackend:
     """A process pool on this machine; workers ignore SIGINT/SIGTERM (the scheduler asks them to stop)."""
 
     def __init__(self, n_workers: int):
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-
         self.pool = ProcessPoolExecutor(
             n_workers, mp_context=multiprocessing.get_context("spawn"), initializer=_ignore_signals
         )
@@ -222,8 +223,6 @@ def _request_stop(output: Path):
 
 
 def add_backend_arguments(parser: Any, default_output: str) -> None:
-    import os
-
     parser.add_argument("--backend", choices=("local", "ray"), default="local")
     parser.add_argument("-j", "--n-jobs", type=int, default=max(os.cpu_count() or 1, 1), help="parallel jobs")
     parser.add_argument("--ray-address", default="", help="an existing Ray cluster (default: start a local one)")
@@ -263,8 +262,6 @@ EXECUTION_ONLY_KEYS = ("batched_env",)
 
 def learning_config(hyperparams: dict[str, Any] | None) -> dict[str, Any] | None:
     """``hyperparams`` as YAML reads them back, without :data:`EXECUTION_ONLY_KEYS`."""
-    import yaml
-
     if hyperparams is None:
         return None
     normalised = yaml.safe_load(yaml.safe_dump(hyperparams))
@@ -277,8 +274,6 @@ def check_trained_with(runs: list[tuple[str, Path, dict[str, Any]]]) -> None:
     :param runs: ``(job key, the run's config.yml, the hyperparameters it would get now)`` of the
         finished trainings.
     """
-    import yaml
-
     for key, config_path, expected in runs:
         recorded = learning_config(yaml.safe_load(config_path.read_text())) if config_path.is_file() else None
         expected = learning_config(expected)  # the same normalisation as the file

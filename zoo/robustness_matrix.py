@@ -57,6 +57,7 @@ import argparse
 import inspect
 import json
 import math
+import shutil
 import time
 from dataclasses import asdict, dataclass, field, fields
 from functools import cache
@@ -64,6 +65,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from sb3_rmarl.robustness import evaluate_robustness
 from sb3_rmarl.training import train_learned_attacker
@@ -1111,10 +1113,6 @@ def reuse_reproduce_runs(reproduce_dir: Path, jobs: list[MatrixJob], settings: M
     trainings at d = 1, the reproduce grid's radius); the others are trained as usual. Returns the keys of
     the reused trainings.
     """
-    import shutil
-
-    import yaml
-
     if not (reproduce_dir / "grid.json").is_file():
         raise ValueError(f"--reuse: {str(reproduce_dir)!r} is not a reproduce grid folder (no grid.json)")
     reused = []
