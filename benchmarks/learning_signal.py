@@ -54,6 +54,13 @@ WALKER_OFF_POLICY = {
 }
 # off-policy walkers stand up and fall again: keep the best curve point, as rl-baselines3-zoo keeps best_model
 WALKER_SELECTION = {"keep": "best", "curve_every": 5_000, "curve_episodes": 10}
+NAVIGATION_RUN = {
+    "env": NAVIGATION,
+    "env_kwargs": {"n_agents": 2, "max_steps": 50},
+    "n_envs": 10,
+    "eval_envs": 10,
+    "eval_episodes": 100,  # its returns vary with the start positions: more episodes for a tight interval
+}
 
 CONFIGS: dict[str, dict[str, Any]] = {
     "maddpg_multiwalker": {
@@ -90,33 +97,21 @@ CONFIGS: dict[str, dict[str, Any]] = {
     },
     "maddpg_navigation": {
         "algo": "maddpg",
-        "env": NAVIGATION,
-        "env_kwargs": {"n_agents": 2, "max_steps": 50},
-        "n_envs": 10,
-        "eval_envs": 10,
-        "eval_episodes": 100,  # its returns vary with the start positions: more episodes for a tight interval
+        **NAVIGATION_RUN,
         "timesteps": 40_000,
         "noise_std": 0.3,
         "kwargs": {**OFF_POLICY, "learning_starts": 1_000},
     },
     "rmarl_navigation": {
         "algo": "rmarl",
-        "env": NAVIGATION,
-        "env_kwargs": {"n_agents": 2, "max_steps": 50},
-        "n_envs": 10,
-        "eval_envs": 10,
-        "eval_episodes": 100,  # its returns vary with the start positions: more episodes for a tight interval
+        **NAVIGATION_RUN,
         "timesteps": 40_000,
         "noise_std": 0.3,
         "kwargs": {**OFF_POLICY, "learning_starts": 1_000, "gda_steps": 5, "perturbation_radius": 0.1},
     },
     "mappo_navigation": {
         "algo": "mappo",
-        "env": NAVIGATION,
-        "env_kwargs": {"n_agents": 2, "max_steps": 50},
-        "n_envs": 10,
-        "eval_envs": 10,
-        "eval_episodes": 100,  # its returns vary with the start positions: more episodes for a tight interval
+        **NAVIGATION_RUN,
         "timesteps": 60_000,
         "kwargs": {"n_steps": 50, "batch_size": 250, "n_epochs": 10, "learning_rate": 1e-3},
     },
