@@ -289,3 +289,16 @@ def test_cooperative_scenarios_have_no_team_tables(tmp_path):
     assert "teams" not in summary["simple_spread_v3"]["maddpg"]["cells"]["clean"]
     report = matrix_markdown({"1": {"deterministic": summary}}, MatrixSettings(output=str(tmp_path), seeds=[0, 1]))
     assert "per team" not in report
+
+
+def test_a_grid_folder_with_results_whose_model_is_not_there_is_refused(tmp_path):
+    """Committed tests without the model they tested: training it again would make another model, so the grid
+    refuses the folder (naming the result and what it needs) rather than mixing results of two models."""
+    jobs = plan_matrix(["simple_spread_v3"], ["maddpg"], [0, 1])
+    test = next(job for job in jobs if job.kind == "test" and job.attack == "pgd-critic" and job.seed == 0)
+    grid.check_results_have_their_inputs(jobs, tmp_path)  # an empty folder: nothing to refuse
+    grid.write_json(test.result_path(tmp_path), {"mean": -1.0})
+    with pytest.raises(ValueError, match=rf"{test.key} is done but {test.trained.key}, whose output it used, is not"):
+        grid.check_results_have_their_inputs(jobs, tmp_path)
+    grid.write_json(test.trained.result_path(tmp_path), {"seconds": 1.0})  # its model is there: nothing refused
+    grid.check_results_have_their_inputs(jobs, tmp_path)

@@ -40,6 +40,22 @@ def is_done(job: Any, output: str | Path) -> bool:
     return job.result_path(output).is_file()
 
 
+def check_results_have_their_inputs(jobs: list[Any], output: str | Path) -> None:
+    """Refuse a grid folder holding a finished job whose requirement is not finished there (a folder whose
+    committed tests came without the models they tested): running the requirement again would make another
+    model, and the grid would report results of two models as one."""
+    for job in jobs:
+        if not is_done(job, output):
+            continue
+        missing = next((requirement for requirement in job.requires() if not is_done(requirement, output)), None)
+        if missing is not None:
+            raise ValueError(
+                f"{output}: {job.key} is done but {missing.key}, whose output it used, is not: running that again "
+                f"would make another model than {job.key} used; start a new grid folder (or move "
+                f"{job.result_path(output)} and the results like it away)"
+            )
+
+
 def read_result(job: Any, output: str | Path) -> dict[str, Any] | None:
     path = job.result_path(output)
     return json.loads(path.read_text()) if path.is_file() else None
@@ -170,6 +186,7 @@ def run_grid(
     its run state), no new job starts, and this returns. Returns each attempted job's final status.
     """
     output = Path(settings.output)
+    check_results_have_their_inputs(jobs, output)
     (output / STOP_FILE).unlink(missing_ok=True)
     pending = [job for job in jobs if not is_done(job, output)]
     statuses: dict[str, str] = {}

@@ -1172,6 +1172,7 @@ def robustness(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
         env_ids, list(dict.fromkeys(aliases.values())), settings.seeds, settings.test_actions, settings.radii
     )
     if args.reuse:
+        grid.check_results_have_their_inputs(jobs, output)  # a reused run is another model than theirs
         reused = reuse_reproduce_runs(Path(args.reuse), jobs, settings)
         print(f"robustness: reused {len(reused)} trained runs of {args.reuse}: {', '.join(reused) or 'none'}")
     finished = [job for job in jobs if job.kind == "train" and grid.is_done(job, output)]
