@@ -57,8 +57,8 @@ simple_world_comm_v3:
   n_timesteps: 250000
 
 # PettingZoo SISL (extra sisl): torques in [-1, 1], so the deterministic head, explored with normal noise
-# (rl-baselines3-zoo's keys); the settings of benchmarks/learning_signal.py, not yet shown to reach a
-# learning signal: a starting point
+# (rl-baselines3-zoo's keys); the settings of benchmarks/learning_signal.py, whose committed result
+# does not clear the learning-signal bar (the walkers stand in some episodes only): a starting point
 sisl/multiwalker_v10:
   n_timesteps: 80000
   learning_rate: 0.0005

@@ -62,7 +62,7 @@ simple_world_comm_v3:
 
 # PettingZoo SISL (extra sisl): torques in [-1, 1], so the deterministic head, explored with normal noise
 # (rl-baselines3-zoo's keys); MADDPG's settings of benchmarks/learning_signal.py with a small radius and
-# 2 GDA steps, not yet shown to reach a learning signal: a starting point
+# 2 GDA steps, whose committed result shows the learning signal (at its best evaluation point)
 sisl/multiwalker_v10:
   n_timesteps: 60000
   learning_rate: 0.0005
