@@ -6,10 +6,11 @@ import pytest
 import torch as th
 
 from sb3_rmarl import MADDPG
+from sb3_rmarl.common.layout import get_agent_layout
 from sb3_rmarl.perturbations import GradientAttack, make_perturbation
 from sb3_rmarl.training import AttackerEnv
 from sb3_rmarl.training.attacker import train_learned_attacker
-from sb3_rmarl.wrappers import make_joint_env, make_marl_env
+from sb3_rmarl.wrappers import make_marl_env
 from sb3_rmarl.zoo.attacks import STRONG_PGD, attack_config
 
 
@@ -76,21 +77,69 @@ class _RecordingVictim:
         self.action_space, self.calls = action_space, []
 
     def predict(self, obs, deterministic=True):
-        self.calls.append(deterministic)
-        return np.zeros((1, *self.action_space.shape), dtype=np.float32), None
+        self.calls.append((deterministic, obs.copy()))
+        return np.zeros((len(obs), *self.action_space.shape), dtype=np.float32), None
 
 
 def test_the_attacker_trains_against_the_victim_acting_as_it_will_be_tested(victim):
-    joint = make_joint_env("simple_spread_v3", continuous_actions=True)
     for deterministic in (True, False):
         recorder = _RecordingVictim(victim.action_space)
-        env = AttackerEnv(joint, recorder, 0.5, deterministic=deterministic)
-        env.reset(seed=0)
-        env.step(env.action_space.sample())
-        assert recorder.calls == [deterministic]
-    assert AttackerEnv(joint, _RecordingVictim(victim.action_space), 0.5).deterministic is True  # the default
+        env = AttackerEnv(
+            make_marl_env("simple_spread_v3", n_envs=3, seed=0), recorder, 0.5, deterministic=deterministic
+        )
+        env.reset()
+        env.step(env.action_space.sample()[None].repeat(3, axis=0))
+        assert [call[0] for call in recorder.calls] == [deterministic]  # one predict for the 3 envs
+    venv = make_marl_env("simple_spread_v3", seed=0)
+    assert AttackerEnv(venv, _RecordingVictim(victim.action_space), 0.5).deterministic is True  # the default
     with pytest.raises(ValueError, match="deterministic must be True or False, got 'sampled'"):
-        AttackerEnv(joint, victim, 0.5, deterministic="sampled")
+        AttackerEnv(venv, victim, 0.5, deterministic="sampled")
+    with pytest.raises(ValueError, match=r"agents \['nobody'\] are not agents of the env"):
+        AttackerEnv(venv, victim, 0.5, agents=["nobody"])
     # a sampled victim acts differently on the same observations: the attacker meets what the tests meet
     fitted = train_learned_attacker(victim, "simple_spread_v3", 0.5, 300, seed=0, deterministic=False)
     assert fitted.radius == 0.5 and fitted.layout.obs_dims == victim.layout.obs_dims
+
+
+def test_the_attackers_env_perturbs_inside_the_ball_and_pays_minus_the_victims_rewards(victim):
+    recorder = _RecordingVictim(victim.action_space)
+    victim_env, reference = (
+        make_marl_env("simple_spread_v3", n_envs=4, seed=3),
+        make_marl_env("simple_spread_v3", n_envs=4, seed=3),
+    )
+    env = AttackerEnv(victim_env, recorder, 0.5, agents=["agent_1"])
+    obs, true_obs = env.reset(), reference.reset()
+    np.testing.assert_array_equal(obs, true_obs)  # the attackers see the true observations
+    assert list(get_agent_layout(env).names) == ["attacker_agent_0", "attacker_agent_1", "attacker_agent_2"]
+    assert tuple(get_agent_layout(env).act_dims) == tuple(get_agent_layout(reference).obs_dims)
+    episodes = 0
+    for step in range(30):  # past an episode's end (25 steps): Monitor's return is the attackers'
+        direction = np.random.default_rng(step).uniform(-3.0, 3.0, size=(4, *env.action_space.shape))
+        obs, rewards, dones, infos = env.step(direction)
+        shift = recorder.calls[-1][1] - true_obs
+        assert np.abs(shift).max() <= 0.5 + 1e-6  # clipped to the ball
+        assert np.all(shift[:, [0, 2]] == 0) and np.abs(shift[:, 1]).max() > 0  # only agent_1 is attacked
+        true_obs, victim_rewards, victim_dones, victim_infos = reference.step(np.zeros((4, *victim.action_space.shape)))
+        np.testing.assert_array_equal(obs, true_obs)
+        np.testing.assert_array_equal(rewards, -victim_rewards)
+        np.testing.assert_array_equal(dones, victim_dones)
+        for k, (info, victim_info) in enumerate(zip(infos, victim_infos)):
+            assert info["victim_reward"] == float(victim_rewards[k])
+            np.testing.assert_array_equal(info["agent_rewards"], -np.asarray(victim_info["agent_rewards"]))
+            if "episode" in victim_info:
+                episodes += 1
+                assert info["episode"]["r"] == -victim_info["episode"]["r"]
+    assert episodes == 4
+
+
+def test_an_attacker_collected_in_the_batched_env_is_the_one_collected_in_mpe2_envs(victim):
+    fitted = {
+        batched: train_learned_attacker(
+            victim, "simple_spread_v3", 0.5, 600, seed=1, n_envs=10, batched=batched, learning_starts=200, batch_size=32
+        )
+        for batched in (False, True)
+    }
+    for name, weights in fitted[False].network.state_dict().items():
+        assert th.equal(weights, fitted[True].network.state_dict()[name]), name
+    with pytest.raises(ValueError, match="n_envs must be an integer >= 1, got 0"):
+        train_learned_attacker(victim, "simple_spread_v3", 0.5, 100, n_envs=0)

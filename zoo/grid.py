@@ -30,6 +30,10 @@ import yaml
 from sb3_rmarl.common.save_util import atomic_write
 
 STOP_FILE = "STOP"
+# test episodes are played this many envs side by side (batched where the run trained on a batched env)
+TEST_ENVS = 100
+# grids started before --test-envs existed played their tests in one env
+TEST_ENVS_OF_OLDER_GRIDS = 1
 
 
 def write_json(path: Path, data: dict[str, Any]) -> None:
@@ -245,6 +249,24 @@ def add_backend_arguments(parser: Any, default_output: str) -> None:
     parser.add_argument("--ray-address", default="", help="an existing Ray cluster (default: start a local one)")
     parser.add_argument("-o", "--output", default=default_output, help="grid folder (reruns resume it)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def add_test_envs_argument(parser: Any) -> None:
+    parser.add_argument(
+        "--test-envs",
+        type=int,
+        default=None,
+        help=f"envs the test episodes are played in side by side (default: {TEST_ENVS}, or --test-episodes if "
+        "fewer; env k is seeded seed + k)",
+    )
+
+
+def check_test_envs(test_envs: int | None, test_episodes: int) -> int:
+    """``--test-envs`` as given, or its default for ``test_episodes``; refused outside ``[1, test_episodes]``."""
+    value = min(TEST_ENVS, test_episodes) if test_envs is None else test_envs
+    if not 1 <= value <= test_episodes:
+        raise ValueError(f"--test-envs must be in [1, --test-episodes], got {value}")
+    return value
 
 
 def check_settings_file(output: Path, shared: dict[str, Any], absent: dict[str, Any] | None = None) -> None:

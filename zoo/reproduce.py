@@ -41,10 +41,6 @@ from sb3_rmarl.zoo.train import train_perturbation_config
 
 PAPER_ALGOS = ("rmarl", "maddpg", "m3ddpg", "mappo")
 BASELINE_CONDITIONS = ("clean", "noise", "chi")
-# test episodes are played this many envs side by side (batched where the run trained on a batched env)
-TEST_ENVS = 100
-# grids started before --test-envs existed played their tests in one env
-TEST_ENVS_OF_OLDER_GRIDS = 1
 
 
 @dataclass(frozen=True)
@@ -100,7 +96,7 @@ class Settings:
     deterministic: bool = False
     yaml_dir: str = ""
     threads: int = 1
-    test_envs: int = TEST_ENVS
+    test_envs: int = grid.TEST_ENVS
 
     def timesteps(self, hyperparams: dict[str, Any]) -> int:
         if self.budget == "paper":
@@ -222,13 +218,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "or a number of steps",
     )
     parser.add_argument("--test-episodes", type=int, default=2000, help="test episodes per trained run and attack")
-    parser.add_argument(
-        "--test-envs",
-        type=int,
-        default=None,
-        help=f"envs the test episodes are played in side by side (default: {TEST_ENVS}, or --test-episodes if "
-        "fewer; env k is seeded seed + k)",
-    )
+    grid.add_test_envs_argument(parser)
     parser.add_argument(
         "--deterministic", action="store_true", help="test with deterministic actions (default: sampled, as the paper)"
     )
@@ -249,9 +239,7 @@ def check_arguments(args: argparse.Namespace) -> tuple[list[str], list[str], lis
         raise ValueError(f"--budget must be paper, zoo or a positive number of steps, got {args.budget!r}")
     if args.test_episodes < 1:
         raise ValueError(f"--test-episodes must be >= 1, got {args.test_episodes}")
-    test_envs = min(TEST_ENVS, args.test_episodes) if args.test_envs is None else args.test_envs
-    if not 1 <= test_envs <= args.test_episodes:
-        raise ValueError(f"--test-envs must be in [1, --test-episodes], got {test_envs}")
+    test_envs = grid.check_test_envs(args.test_envs, args.test_episodes)
     if args.n_jobs < 1:
         raise ValueError(f"-j must be >= 1, got {args.n_jobs}")
     if len(set(args.seeds)) != len(args.seeds):
@@ -274,7 +262,7 @@ def check_arguments(args: argparse.Namespace) -> tuple[list[str], list[str], lis
 def check_grid_settings(settings: Settings) -> None:
     """A grid folder keeps the settings it was started with: a rerun that differs would mix results."""
     shared = {key: value for key, value in asdict(settings).items() if key not in ("output", "threads")}
-    grid.check_settings_file(Path(settings.output), shared, absent={"test_envs": TEST_ENVS_OF_OLDER_GRIDS})
+    grid.check_settings_file(Path(settings.output), shared, absent={"test_envs": grid.TEST_ENVS_OF_OLDER_GRIDS})
 
 
 def reproduce(args: argparse.Namespace) -> dict[str, Any]:

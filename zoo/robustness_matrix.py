@@ -125,6 +125,10 @@ RECOMMENDED = "rmarl:robust"  # the configuration the bar is about (sb3_rmarl.rm
 DOMINANCE_REFERENCES = ("maddpg", "m3ddpg", REFERENCE_RMARL)
 GAIN_MAX_RADIUS = 0.5  # at these radii and below the bar also asks for a gain over MADDPG's worst case
 PAPER_RADIUS = 1.0  # the paper's d: job names without a radius tag are at this radius
+# a learned attacker collects its transitions in this many envs side by side (batched where the victim trained
+# on a batched env); grids started before --attacker-envs existed collected in one
+ATTACKER_ENVS = 10
+ATTACKER_ENVS_OF_OLDER_GRIDS = 1
 TEST_ACTIONS = ("deterministic", "sampled")
 
 
@@ -187,6 +191,9 @@ class MatrixSettings:
     yaml_dir: str = ""
     threads: int = 1
     test_actions: tuple[str, ...] = ("deterministic",)  # chooses test jobs: a grid may grow by a mode
+    # a grid's record without these is one made before they existed: tests in one env, attackers in one env
+    test_envs: int = grid.TEST_ENVS_OF_OLDER_GRIDS
+    attacker_envs: int = ATTACKER_ENVS_OF_OLDER_GRIDS
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> MatrixSettings:
@@ -311,6 +318,12 @@ class MatrixJob:
     def _victim(self, settings: MatrixSettings):
         return algorithm_class(self.victim.split(":")[0]).load(self.run_dir(settings.output) / "model.zip")
 
+    def _envs(self, settings: MatrixSettings) -> dict[str, Any]:
+        """How the victim's env is built for its attackers and tests: its training's env options and, where it
+        trained on a batched env, that env."""
+        hyperparams = self.hyperparams(settings)
+        return {"env_kwargs": hyperparams.get("env_kwargs"), "batched": bool(hyperparams.get("batched_env", False))}
+
     def _train_attacker(self, settings: MatrixSettings) -> bool:
         start = time.perf_counter()
         attacker = train_learned_attacker(
@@ -320,6 +333,8 @@ class MatrixJob:
             settings.attacker_steps,
             seed=30_000 + self.seed,
             deterministic=self.actions == "deterministic",
+            n_envs=settings.attacker_envs,
+            **self._envs(settings),
         )
         attacker.save(self.attacker_path(settings.output, self.actions))
         summary = {
@@ -331,6 +346,7 @@ class MatrixJob:
         return True
 
     def _test(self, settings: MatrixSettings) -> bool:
+        start = time.perf_counter()
         name = self.attack.split(":")[0]
         if name in ("learned", "learned-sampled"):
             actions = "sampled" if name == "learned-sampled" else "deterministic"
@@ -349,8 +365,11 @@ class MatrixJob:
             settings.test_episodes,
             seed=20_000 + self.seed,
             deterministic=self.actions == "deterministic",
+            n_envs=settings.test_envs,
+            **self._envs(settings),
         )
-        grid.write_json(self.result_path(settings.output), {"job": asdict(self), **asdict(report.results[0])})
+        result = {"job": asdict(self), **asdict(report.results[0]), "wall_time_s": time.perf_counter() - start}
+        grid.write_json(self.result_path(settings.output), result)
         return True
 
 
@@ -715,8 +734,9 @@ def matrix_markdown(results: dict[str, dict[str, Any]], settings: MatrixSettings
         "# Robustness matrix: attacks the models never trained against, at every radius",
         "",
         f"Budget {settings.budget}; seeds {settings.seeds}; {settings.test_episodes} test episodes per seed, "
-        f"attack, radius and test-action mode ({', '.join(modes)}); radii d = {radii}; learned attackers "
-        f"{settings.attacker_steps} steps ('learned attacker': trained against the deterministic victim; "
+        f"attack, radius and test-action mode ({', '.join(modes)}), played in {settings.test_envs} env(s) side by "
+        f"side; radii d = {radii}; learned attackers {settings.attacker_steps} steps collected in "
+        f"{settings.attacker_envs} env(s) ('learned attacker': trained against the deterministic victim; "
         "'(sampled victim)': against its sampled actions). Victims whose training reads the radius (RMARL and "
         "its variants) are trained at every radius with perturbation_radius = d times their YAML radius; the "
         "others once. Cells: mean over seeds +- 95% CI (Student t over seeds); 'waiting': not every seed's "
@@ -1038,6 +1058,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--test-episodes", type=int, default=500, help="test episodes per victim, seed and attack")
     parser.add_argument("--attacker-steps", type=int, default=50_000, help="training steps of each learned attacker")
     parser.add_argument(
+        "--attacker-envs",
+        type=int,
+        default=ATTACKER_ENVS,
+        help="envs a learned attacker collects its steps in side by side (one gradient step per 10 steps either way)",
+    )
+    grid.add_test_envs_argument(parser)
+    parser.add_argument(
         "--radii",
         nargs="+",
         type=float,
@@ -1062,9 +1089,14 @@ def check_matrix_arguments(args: argparse.Namespace) -> tuple[list[str], list[st
     env_ids = [check_env_id(env_id) for env_id in args.envs]
     if args.budget not in ("paper", "zoo") and not (args.budget.isdigit() and int(args.budget) > 0):
         raise ValueError(f"--budget must be paper, zoo or a positive number of steps, got {args.budget!r}")
-    for name, value in (("--test-episodes", args.test_episodes), ("--attacker-steps", args.attacker_steps)):
+    for name, value in (
+        ("--test-episodes", args.test_episodes),
+        ("--attacker-steps", args.attacker_steps),
+        ("--attacker-envs", args.attacker_envs),
+    ):
         if value < 1:
             raise ValueError(f"{name} must be >= 1, got {value}")
+    test_envs = grid.check_test_envs(args.test_envs, args.test_episodes)
     radii = check_radii(args.radii)
     if len(set(args.seeds)) != len(args.seeds):
         raise ValueError(f"--seeds has duplicates: {args.seeds}")
@@ -1078,6 +1110,8 @@ def check_matrix_arguments(args: argparse.Namespace) -> tuple[list[str], list[st
         yaml_dir=str(Path(args.yaml_dir).resolve()) if args.yaml_dir else "",
         threads=getattr(args, "threads", 1),
         test_actions=tuple(dict.fromkeys(args.test_actions)),
+        test_envs=test_envs,
+        attacker_envs=args.attacker_envs,
     )
     for victim in dict.fromkeys([REFERENCE_RMARL, *args.victims]):
         algo, _, variant = victim.partition(":")
@@ -1166,7 +1200,8 @@ def robustness(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     # its source seed): a grid grows by more of them, while the settings every result depends on must stay
     chooses_jobs = ("output", "threads", "seeds", "test_actions", "radii")
     per_result = {key: value for key, value in asdict(settings).items() if key not in chooses_jobs}
-    grid.check_settings_file(output, per_result)
+    older = {"test_envs": grid.TEST_ENVS_OF_OLDER_GRIDS, "attacker_envs": ATTACKER_ENVS_OF_OLDER_GRIDS}
+    grid.check_settings_file(output, per_result, absent=older)
     aliases = run_victims(victims, settings)
     jobs = plan_matrix(
         env_ids, list(dict.fromkeys(aliases.values())), settings.seeds, settings.test_actions, settings.radii
