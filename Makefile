@@ -5,7 +5,7 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 
-.PHONY: setup run test test-slow test-kernels test-newest ci lint
+.PHONY: setup run test test-slow test-kernels test-newest test-waterworld ci lint
 
 setup:
 	./scripts/setup.sh
@@ -28,7 +28,11 @@ test-kernels: setup
 test-newest:
 	./scripts/test_newest_deps.sh
 
-ci: test test-slow test-kernels test-newest
+# waterworld, which only PettingZoo 1.25 has: a copy of the venv with that release, tests/test_waterworld.py in it
+test-waterworld: setup
+	VENV=$(VENV) ./scripts/test_waterworld.sh
+
+ci: test test-slow test-kernels test-newest test-waterworld
 
 # style, formatting and the layer contract (scripts/check_layers.py: layers, no cycles, no dodging imports)
 lint: setup

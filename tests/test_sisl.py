@@ -64,7 +64,7 @@ def test_every_sisl_env_of_pettingzoo_registry_is_registered():
     expected = {sisl_id(key) for key in pettingzoo.parallel_registry if key.startswith("sisl/")}
     assert set(SISL_ENV_IDS) == expected and MULTIWALKER in expected and PURSUIT in expected
     assert sisl_id("sisl/multiwalker-v10") == "sisl/multiwalker_v10"
-    # PettingZoo removed waterworld in 1.26: no release this project installs with has it
+    # PettingZoo removed waterworld in 1.26, so a PettingZoo with a registry has none (1.25's: test_waterworld.py)
     assert not any(env_id.startswith("sisl/waterworld") for env_id in SISL_ENV_IDS)
     assert is_cooperative(MULTIWALKER)
     assert get_registration(MULTIWALKER).vec_env is None and get_registration(MULTIWALKER).batched is None

@@ -143,12 +143,22 @@ def test_a_bad_noise_type_in_a_file_names_the_file_and_block(tmp_path):
 def test_blocks_of_envs_of_a_missing_extra_are_kept_other_unknown_ones_refused(tmp_path, monkeypatch):
     from sb3_rmarl.zoo import config
 
-    path = tiny_yaml(tmp_path, "sisl/multiwalker_v99:\n  noise_type: normal\n  noise_std: 0.1\n")
+    path = tiny_yaml(tmp_path, "sisl/multiwlker_v10:\n  noise_type: normal\n  noise_std: 0.1\n")
     monkeypatch.setitem(config.OPTIONAL_ENV_PREFIXES, "sisl/", False)  # as where the sisl extra is missing
     assert load_hyperparams("maddpg", ENV_ID, path)["n_timesteps"] == 200
     monkeypatch.setitem(config.OPTIONAL_ENV_PREFIXES, "sisl/", True)  # installed: the id must be registered
-    with pytest.raises(ValueError, match=r"unknown env section 'sisl/multiwalker_v99'"):
+    with pytest.raises(ValueError, match=r"unknown env section 'sisl/multiwlker_v10'"):
         load_hyperparams("maddpg", ENV_ID, path)
+
+
+def test_blocks_of_another_release_of_a_registered_env_are_kept(tmp_path):
+    # the zoo's files carry blocks of envs at the newest release (sisl/multiwalker_v10 of PettingZoo 1.28); an
+    # install with another release of the env (1.27's multiwalker_v9) reads them, and they apply to no env here
+    path = tiny_yaml(tmp_path, "simple_spread_v99:\n  batch_size: 7\nsimple_sprad_v3:\n  batch_size: 7\n")
+    with pytest.raises(ValueError, match=r"unknown env section 'simple_sprad_v3'"):
+        load_hyperparams("maddpg", ENV_ID, path)
+    path = tiny_yaml(tmp_path, "simple_spread_v99:\n  batch_size: 7\n")
+    assert load_hyperparams("maddpg", ENV_ID, path)["batch_size"] != 7
 
 
 @pytest.mark.parametrize(

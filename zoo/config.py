@@ -183,6 +183,7 @@ def load_hyperparams(
             and not is_registered(section)
             and ":" not in section
             and not _of_missing_extra(section)
+            and not _of_another_release(section)
         ):
             raise ValueError(
                 f"{str(path)!r}: unknown env section {section!r}; valid: default, {VARIANTS_SECTION}, a registered "
@@ -205,6 +206,17 @@ def load_hyperparams(
 def _of_missing_extra(section: str) -> bool:
     """A block of an env that an optional extra registers, where that extra is not installed."""
     return any(section.startswith(prefix) and not installed for prefix, installed in OPTIONAL_ENV_PREFIXES.items())
+
+
+def _unversioned(env_id: str) -> str:
+    return re.sub(r"_v\d+$", "", env_id)
+
+
+def _of_another_release(section: str) -> bool:
+    """A block of another version of a registered env (``sisl/multiwalker_v10`` where PettingZoo 1.27 registers
+    ``sisl/multiwalker_v9``): a release this install does not have, not a typo. It applies to no env here."""
+    name = _unversioned(section)
+    return name != section and any(_unversioned(env_id) == name for env_id in registered_env_ids())
 
 
 def parse_overrides(items: list[str] | None) -> dict[str, Any]:
