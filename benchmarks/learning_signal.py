@@ -2,9 +2,13 @@
 
 One run per (algorithm, env) configuration below, on one core:
 
-    .venv/bin/python benchmarks/learning_signal.py                         # every configuration
+    .venv/bin/python benchmarks/learning_signal.py                         # every configuration of this install
     .venv/bin/python benchmarks/learning_signal.py --runs maddpg_multiwalker rmarl_navigation
     .venv/bin/python benchmarks/learning_signal.py --runs mappo_multiwalker --timesteps 20000 --tag _short
+
+Waterworld exists only on PettingZoo 1.25 (``make test-waterworld`` builds that venv): its runs go in
+``.venv-waterworld/bin/python benchmarks/learning_signal.py --runs mappo_waterworld ...``; without ``--runs`` the
+configurations whose env this install registers run.
 
 Each run plays ``--eval-episodes`` seeded evaluation episodes (the same episodes for every policy) with a random
 policy (uniform actions), the untrained model's deterministic policy and, after ``timesteps`` training steps,
@@ -38,10 +42,11 @@ from stable_baselines3.common.noise import NormalActionNoise
 
 from sb3_rmarl import MADDPG, MAPPO, RMARL
 from sb3_rmarl.common.evaluation import TeamEvaluation, evaluate_team
-from sb3_rmarl.wrappers import make_marl_env
+from sb3_rmarl.wrappers import make_marl_env, registered_env_ids
 
 RESULTS = Path(__file__).resolve().parent / "results" / "learning_signal"
 MULTIWALKER = "sisl/multiwalker_v10"
+WATERWORLD = "sisl/waterworld_v4"  # PettingZoo 1.25 only
 NAVIGATION = "vmas/navigation"
 OFF_POLICY = {"learning_rate": 1e-3, "batch_size": 256, "train_freq": 1, "gradient_steps": 1, "gamma": 0.99}
 # balancing the package: a slower actor and critic than on navigation
@@ -114,6 +119,32 @@ CONFIGS: dict[str, dict[str, Any]] = {
         **NAVIGATION_RUN,
         "timesteps": 60_000,
         "kwargs": {"n_steps": 50, "batch_size": 250, "n_epochs": 10, "learning_rate": 1e-3},
+    },
+    "mappo_waterworld": {
+        "algo": "mappo",
+        "env": WATERWORLD,
+        "env_kwargs": {},
+        "n_envs": 8,
+        "timesteps": 200_000,
+        "kwargs": {"n_steps": 250, "batch_size": 500, "n_epochs": 10, "learning_rate": 3e-4, "gamma": 0.99},
+    },
+    "maddpg_waterworld": {
+        "algo": "maddpg",
+        "env": WATERWORLD,
+        "env_kwargs": {},
+        "n_envs": 1,
+        "timesteps": 100_000,
+        "noise_std": 0.2,
+        "kwargs": {**WALKER_OFF_POLICY},
+    },
+    "rmarl_waterworld": {
+        "algo": "rmarl",
+        "env": WATERWORLD,
+        "env_kwargs": {},
+        "n_envs": 1,
+        "timesteps": 100_000,
+        "noise_std": 0.2,
+        "kwargs": {**WALKER_OFF_POLICY, "gda_steps": 2, "perturbation_radius": 0.05},
     },
 }
 ALGORITHMS = {"maddpg": MADDPG, "rmarl": RMARL, "mappo": MAPPO}
@@ -257,7 +288,8 @@ def table(folder: Path) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--runs", nargs="+", choices=sorted(CONFIGS), default=sorted(CONFIGS))
+    installed = [name for name in sorted(CONFIGS) if CONFIGS[name]["env"] in registered_env_ids()]
+    parser.add_argument("--runs", nargs="+", choices=sorted(CONFIGS), default=installed)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--eval-episodes", type=int, default=20, help="evaluation episodes (a run's own count wins)")
     parser.add_argument("--timesteps", type=int, default=0, help="override every run's training steps")

@@ -54,6 +54,12 @@ COMPETITIVE_SCENARIOS: frozenset[str] = frozenset(
 )
 _ADVERSARY_ROLES = ("adversary", "leadadversary", "eve")
 
+# Named observation entries, by scenario name: the listener of speaker_listener observes its velocity (2), the
+# three landmarks' relative positions (6) and then the speaker's message (dim_c = 3), in that order
+OBSERVATION_FIELDS: dict[str, dict[str, dict[str, tuple[int, ...]]]] = {
+    "simple_speaker_listener": {"listener_0": {"message": (8, 9, 10)}},
+}
+
 
 def scenario_name(env_id: str) -> str:
     """The scenario without its version: ``simple_spread_v3`` -> ``simple_spread``."""
@@ -137,6 +143,7 @@ def scenario_registration(env_id: str) -> EnvRegistration:
         env_state=MPE2_ENV_STATE,
         reward_scale=name if has_paper_scale(name) else None,
         action_modes=True,
+        observation_fields=OBSERVATION_FIELDS.get(scenario_name(name)),
     )
 
 

@@ -93,6 +93,9 @@ class EnvRegistration:
         observations are then zeros, each row carries an alive flag, and the algorithms mask departed agents out
         of their losses (see :class:`~sb3_rmarl.common.AgentLayout`). Without it, agents ending apart is an error.
         A function of the env's keyword arguments where they decide it (multiwalker's ``terminate_on_fall``).
+    :param observation_fields: named entries of agents' observations, agent -> field -> entry indices (e.g.
+        speaker_listener's ``{"listener_0": {"message": (8, 9, 10)}}``), for diagnostics that ablate a field (the
+        robustness grid's message-use table).
     """
 
     env_id: str
@@ -104,6 +107,12 @@ class EnvRegistration:
     batched: Callable[..., Any] | None = None
     vec_env: Callable[..., Any] | None = None
     agents_leave: bool | Callable[[dict[str, Any]], bool] = False
+    observation_fields: Mapping[str, Mapping[str, tuple[int, ...]]] | None = None
+
+    def fields_named(self, field: str) -> dict[str, list[int]]:
+        """Agent -> the entry indices of ``field`` in its observation, for the agents whose observation has it."""
+        fields = self.observation_fields or {}
+        return {agent: list(named[field]) for agent, named in fields.items() if field in named}
 
     def leaves(self, env_kwargs: dict[str, Any]) -> bool:
         """Whether agents may leave early in the env built with ``env_kwargs``."""
@@ -164,6 +173,7 @@ def register_env(
     batched: Callable[..., Any] | None = None,
     vec_env: Callable[..., Any] | None = None,
     agents_leave: bool | Callable[[dict[str, Any]], bool] = False,
+    observation_fields: Mapping[str, Mapping[str, Sequence[int]]] | None = None,
 ) -> EnvRegistration:
     """Register a PettingZoo env under ``env_id`` (see the module doc).
 
@@ -200,6 +210,7 @@ def register_env(
         raise ValueError(
             f"agents_leave of {env_id!r} must be True, False or a function of the env kwargs, got {agents_leave!r}"
         )
+    fields = _check_observation_fields(env_id, observation_fields)
     existing = _REGISTRY.get(env_id)
     if existing is not None and existing.factory is not factory:
         raise ValueError(
@@ -207,10 +218,35 @@ def register_env(
             "choose another id"
         )
     registration = EnvRegistration(
-        env_id, factory, teams, env_state, reward_scale, action_modes, batched, vec_env, agents_leave
+        env_id, factory, teams, env_state, reward_scale, action_modes, batched, vec_env, agents_leave, fields
     )
     _REGISTRY[env_id] = registration
     return registration
+
+
+def _check_observation_fields(
+    env_id: str, fields: Mapping[str, Mapping[str, Sequence[int]]] | None
+) -> dict[str, dict[str, tuple[int, ...]]] | None:
+    if fields is None:
+        return None
+
+    def is_indices(value: Any) -> bool:
+        return (
+            isinstance(value, Sequence)
+            and not isinstance(value, str)
+            and len(value) > 0
+            and all(isinstance(index, int) and not isinstance(index, bool) and index >= 0 for index in value)
+        )
+
+    if not isinstance(fields, Mapping) or not all(
+        isinstance(named, Mapping) and all(isinstance(name, str) and is_indices(value) for name, value in named.items())
+        for named in fields.values()
+    ):
+        raise ValueError(
+            f"observation_fields of {env_id!r} must map agent -> field name -> non-empty entry indices (ints >= 0), "
+            f"got {fields!r}"
+        )
+    return {str(agent): {name: tuple(value) for name, value in named.items()} for agent, named in fields.items()}
 
 
 def is_cooperative(env_id: str) -> bool:

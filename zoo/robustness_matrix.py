@@ -8,7 +8,9 @@ start, and ``pgd-critic-strong``: 40 steps from 4 random starts, each sample kee
 lowest critic value), PGD on its action change, the gradient-free random searches for the lowest critic value
 and the largest action change (``search-critic``, ``search-action``: only the victim's outputs, so a defence
 that masks its gradients cannot hide from them), the learned attacker, the chi* of its own run (RMARL
-victims) and the chi* of ANOTHER seed's paper-faithful RMARL run (transfer). Reported per victim: mean and
+victims) and the chi* of ANOTHER seed's paper-faithful RMARL run (transfer). Where the env's registration
+names a ``message`` field (speaker_listener), each training is also tested with it zeroed (a probe, in no worst
+case: the message-use table). Reported per victim: mean and
 95% confidence interval over seeds on both reward scales, the worst case over the attacks it did not train
 against ("unseen") beside the worst case over the first matrices' attacks (:data:`BASE_ATTACKS`), how much
 each new attack lowers it, whether the victim holds only against gradient attacks, and the clean cost
@@ -69,7 +71,7 @@ import yaml
 
 from sb3_rmarl.robustness import evaluate_robustness
 from sb3_rmarl.training import train_learned_attacker
-from sb3_rmarl.wrappers import is_cooperative
+from sb3_rmarl.wrappers import get_registration, is_cooperative
 from sb3_rmarl.zoo import grid
 from sb3_rmarl.zoo.attacks import attack_config
 from sb3_rmarl.zoo.config import (
@@ -115,7 +117,12 @@ ATTACK_LABELS = {
     "learned-sampled": "learned attacker (sampled victim)",
     "chi-own": "own chi*",
     "chi-transfer": "other seed's chi*",
+    "message-zeroed": "message zeroed",
 }
+# probes, not attacks (no ball, in no worst case): what a victim reads from a named field of its observation, on
+# the envs whose registration names it (speaker_listener's message); like the clean test, one per training
+PROBES = ("message-zeroed",)
+PROBE_FIELDS = {"message-zeroed": "message"}
 # the attacks that follow the victim's gradients; every other attack uses only its outputs (or none of it)
 GRADIENT_ATTACKS = ("pgd-critic", "pgd-critic-strong", "pgd-action")
 # an attacker fitted to the sampled victim is an attack of the sampled tests only
@@ -154,6 +161,17 @@ def mode_attacks(actions: str = "deterministic") -> tuple[str, ...]:
 
 def victim_attacks(victim: str, actions: str = "deterministic") -> tuple[str, ...]:
     return tuple(attack for attack in mode_attacks(actions) if attack != "chi-own" or is_robust_victim(victim))
+
+
+def env_probes(env_id: str) -> tuple[str, ...]:
+    """The probes of ``env_id``: those whose field its registration names."""
+    registration = get_registration(env_id)
+    return tuple(probe for probe in PROBES if registration.fields_named(PROBE_FIELDS[probe]))
+
+
+def probe_config(env_id: str, probe: str) -> dict[str, Any]:
+    """The perturbation config of a probe: its field's entries zeroed."""
+    return {"name": "ablation", "entries": get_registration(env_id).fields_named(PROBE_FIELDS[probe]), "value": 0.0}
 
 
 def radius_key(radius: float) -> str:
@@ -353,6 +371,8 @@ class MatrixJob:
             config = {"name": "learned_adversary", "path": str(self.attacker_path(settings.output, actions))}
         elif name == "chi-own":
             config = {"name": "learned_adversary", "path": str(self.run_dir(settings.output) / "chi.zip")}
+        elif name in PROBES:
+            config = probe_config(self.env_id, name)
         elif name == "chi-transfer":
             source = MatrixJob("test", self.env_id, REFERENCE_RMARL, self.transfer_from, radius=self.radius)
             config = {"name": "learned_adversary", "path": str(source.run_dir(settings.output) / "chi.zip")}
@@ -383,9 +403,9 @@ def _default_radius(algo: str) -> float:
 
 
 def victim_test(env_id: str, victim: str, seed: int, attack: str, actions: str, radius: float) -> MatrixJob:
-    """The test of ``victim`` under ``attack`` at ``radius``: the clean test belongs to the training (one
-    clean test of a radius-free victim for every radius), every attack to its radius."""
-    at = training_radius(victim, radius) if attack == "clean" else radius
+    """The test of ``victim`` under ``attack`` at ``radius``: the clean test and the probes belong to the training
+    (one of each for a radius-free victim at every radius), every attack to its radius."""
+    at = training_radius(victim, radius) if attack in ("clean", *PROBES) else radius
     return MatrixJob("test", env_id, victim, seed, attack, actions, at)
 
 
@@ -408,7 +428,8 @@ def plan_matrix(
 ) -> list[MatrixJob]:
     """Trainings first (the reference RMARL too: its chi* is the transfer attack; a victim trained per radius
     once per radius), then attackers (every victim, seed and radius; fitted to the sampled victim too where
-    the grid tests sampled actions), then tests (every attack at every radius, in each of ``test_actions``)."""
+    the grid tests sampled actions), then tests (every attack at every radius, in each of ``test_actions``, and
+    the env's probes)."""
     if len(seeds) < 2:
         raise ValueError("robustness needs at least 2 --seeds: the transfer attack uses another seed's chi*")
     unknown = [actions for actions in test_actions if actions not in TEST_ACTIONS]
@@ -438,7 +459,7 @@ def plan_matrix(
             for victim in victims:
                 for radius in radii:
                     for seed in seeds:
-                        for attack in victim_attacks(victim, actions):
+                        for attack in (*victim_attacks(victim, actions), *env_probes(env)):
                             name = transfer_attack(seeds, seed) if attack == "chi-transfer" else attack
                             tests.append(victim_test(env, victim, seed, name, actions, radius))
     return list(dict.fromkeys(trains + attackers + tests))  # a radius-free victim's one clean test, once
@@ -513,6 +534,9 @@ def collect_matrix(
             if waiting:
                 row["waiting"] = waiting
             _worst_cases(row, attacks)
+            message = _message_use(output, env_id, run_victim, seeds, actions, radius, row)
+            if message is not None:
+                row["message_use"] = message
             rows[victim] = row
         reference = rows.get("maddpg", {}).get("cells", {}).get("clean")
         for row in rows.values():
@@ -534,6 +558,35 @@ def collect_matrix(
                         row[f"team_{key}"] = team_verdicts
         summary[env_id] = rows
     return summary
+
+
+def _message_use(
+    output: Path, env_id: str, victim: str, seeds: list[int], actions: str, radius: float, row: dict[str, Any]
+) -> dict[str, Any] | None:
+    """Where the env has a message: the victim's reward with the message zeroed, the message's value (clean minus
+    zeroed, paired over seeds) and what the worst unseen attack leaves of it (worst unseen minus zeroed); ``uses``
+    and ``kept_under_attack``: that difference's 95% interval lies above zero."""
+    if "message-zeroed" not in env_probes(env_id):
+        return None
+    tests = [
+        grid.read_result(victim_test(env_id, victim, seed, "message-zeroed", actions, radius), output) for seed in seeds
+    ]
+    clean = row["cells"].get("clean")
+    if clean is None or any(test is None for test in tests):
+        return {"waiting": True}
+    zeroed = [test["mean"] for test in tests]
+    value = _over_seeds([a - b for a, b in zip(clean["per_seed"], zeroed)])
+    use: dict[str, Any] = {"zeroed": _over_seeds(zeroed), "value": value, "uses": _above_zero(value)}
+    worst = row.get("worst_unseen")
+    if worst is not None:
+        left = _over_seeds([a - b for a, b in zip(worst["per_seed"], zeroed)])
+        use.update(left_under_attack=left, kept_under_attack=_above_zero(left))
+    return use
+
+
+def _above_zero(cell: dict[str, Any]) -> bool | None:
+    """Whether a paired difference's 95% interval lies above zero (``None`` with one seed: no interval)."""
+    return None if cell["ci95"] is None else cell["mean"] - cell["ci95"] > 0
 
 
 def _worst_cases(row: dict[str, Any], attacks: tuple[str, ...]) -> None:
@@ -750,10 +803,61 @@ def matrix_markdown(results: dict[str, dict[str, Any]], settings: MatrixSettings
     for actions, by_env in verdicts.items():
         for env_id, by_radius in by_env.items():
             lines += _verdict_markdown(env_id, by_radius, _TEST_ACTIONS_SUFFIX[actions])
+    for actions in modes:
+        env_ids = dict.fromkeys(env_id for by_mode in results.values() for env_id in by_mode.get(actions, {}))
+        for env_id in env_ids:
+            lines += _message_markdown(
+                env_id, {key: by_mode[actions][env_id] for key, by_mode in results.items()}, actions
+            )
     for key, by_mode in results.items():
         for actions, summary in by_mode.items():
             lines += _summary_markdown(summary, key, actions, len(settings.seeds))
     return "\n".join(lines)
+
+
+def _message_markdown(env_id: str, rows_by_radius: dict[str, dict[str, Any]], actions: str) -> list[str]:
+    """Does each victim use the message, and what of its value does the worst unseen attack leave?"""
+    if "message-zeroed" not in env_probes(env_id):
+        return []
+    lines = [
+        f"## {env_id}: does each victim use the message?{' (sampled test actions)' if actions == 'sampled' else ''}",
+        "",
+        "The team reward with the listener's message zeroed (its observation's message entries set to 0) against "
+        "clean, per victim and radius (a radius-free victim's training is one: the same numbers at every radius). "
+        "Message value = clean minus zeroed, paired over seeds [95% CI]; 'uses it': that interval lies above zero. "
+        "Left under attack = worst unseen minus zeroed: above zero, the worst attack inside the ball leaves some of "
+        "the message's value ('keeps it'); at or below, the attack is as bad as having no message.",
+        "",
+        "| victim | d | clean | message zeroed | message value | uses it | worst unseen | left under attack "
+        "| keeps it |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for key, rows in rows_by_radius.items():
+        for victim, row in rows.items():
+            use = row.get("message_use")
+            if use is None:
+                continue
+            clean = _format(row["cells"].get("clean"))
+            worst = _worst_text(row.get("worst_unseen"))
+            if use.get("waiting"):
+                lines.append(
+                    f"| {victim} | {key} | {clean} | waiting | waiting | waiting | {worst} | waiting | waiting |"
+                )
+                continue
+            left = use.get("left_under_attack")
+            cells = [
+                victim,
+                key,
+                clean,
+                _format(use["zeroed"]),
+                _format(use["value"]),
+                _mark(use["uses"], "n/a (one seed)"),
+                worst,
+                "waiting" if left is None else _format(left),
+                "waiting" if left is None else _mark(use["kept_under_attack"], "n/a (one seed)"),
+            ]
+            lines.append("| " + " | ".join(cells) + " |")
+    return [*lines, ""]
 
 
 def _verdict_markdown(env_id: str, by_radius: dict[str, dict[str, Any]], mode_text: str) -> list[str]:

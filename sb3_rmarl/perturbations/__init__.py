@@ -11,7 +11,13 @@ import inspect
 from typing import Any
 
 from sb3_rmarl.common.layout import AgentLayout
-from sb3_rmarl.perturbations.base import Perturbation, TruncatedNormal, UniformBall, sample_truncated_normal
+from sb3_rmarl.perturbations.base import (
+    ObservationAblation,
+    Perturbation,
+    TruncatedNormal,
+    UniformBall,
+    sample_truncated_normal,
+)
 from sb3_rmarl.perturbations.gradient import FGSM, GradientAttack, VictimAttack
 from sb3_rmarl.perturbations.learned import LearnedAdversary, make_adversary_network
 from sb3_rmarl.perturbations.search import RandomSearchAttack
@@ -24,6 +30,7 @@ PERTURBATIONS: dict[str, type[Perturbation]] = {
     "pgd": GradientAttack,
     "fgsm": FGSM,
     "random_search": RandomSearchAttack,
+    "ablation": ObservationAblation,
 }
 
 
@@ -85,6 +92,7 @@ __all__ = [
     "GradientAttack",
     "RandomSearchAttack",
     "LearnedAdversary",
+    "ObservationAblation",
     "Perturbation",
     "TruncatedNormal",
     "UniformBall",

@@ -10,6 +10,9 @@ units, on every real observation entry (padding is never touched). The paper's c
 - :class:`LearnedAdversary`: a trained perturbation network ``o + d * tanh(P(o))`` (RMARL's chi*),
   frozen; it saves and loads on its own, without pickle.
 
+One probe is not an attack: :class:`ObservationAblation` sets chosen entries to a constant (the listener's
+message zeroed, say) to measure what an agent reads from them; it has no ball (its radius is infinite).
+
 Everything is configured from plain numbers (:func:`make_perturbation` takes a YAML-style dict).
 """
 
@@ -104,6 +107,46 @@ class UniformBall(Perturbation):
 
     def to_config(self) -> dict[str, Any]:
         return {"name": "uniform", **self._base_config()}
+
+
+class ObservationAblation(Perturbation):
+    """Chosen observation entries replaced by ``value``: a probe of what agents read from them, not an attack.
+
+    No ball bounds it (``radius`` is infinite): the entries become ``value`` whatever they were.
+
+    :param entries: agent -> the indices of its observation entries to replace (e.g. an env registration's
+        ``fields_named("message")``).
+    :param value: what they become.
+    """
+
+    def __init__(self, layout: AgentLayout, entries: dict[str, list[int]], value: float = 0.0):
+        if not isinstance(entries, dict) or not entries:
+            raise ValueError(f"ablation entries must map agent names to observation indices, got {entries!r}")
+        super().__init__(layout, float("inf"), sorted(entries))
+        mask = th.zeros(layout.n_agents, layout.max_obs_dim)
+        for agent, indices in entries.items():
+            row = list(layout.names).index(agent)
+            valid = isinstance(indices, list | tuple) and len(indices) > 0
+            valid = valid and all(isinstance(i, int) and 0 <= i < layout.obs_dims[row] for i in indices)
+            if not valid:
+                raise ValueError(
+                    f"ablation entries of {agent!r} must be indices in [0, {layout.obs_dims[row]}), got {indices!r}"
+                )
+            mask[row, list(indices)] = 1.0
+        self.entries = {agent: [int(i) for i in indices] for agent, indices in entries.items()}
+        self.value = check_number("ablation value", value)
+        self.ablated = mask
+
+    def __call__(self, obs: th.Tensor, generator: th.Generator | None = None) -> th.Tensor:
+        mask = self.ablated.to(obs.device, obs.dtype)
+        return obs * (1.0 - mask) + self.value * mask
+
+    def to_config(self) -> dict[str, Any]:
+        return {
+            "name": "ablation",
+            "entries": {agent: list(indices) for agent, indices in self.entries.items()},
+            "value": self.value,
+        }
 
 
 def sample_truncated_normal(
