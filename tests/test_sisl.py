@@ -18,10 +18,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch as th
 from stable_baselines3.common.env_checker import check_env
 from stable_baselines3.common.noise import NormalActionNoise
-from vec_env_helpers import assert_same_predictions, noise_for
+from vec_env_helpers import noise_for, train_save_load_and_attack
 
 from sb3_rmarl import MADDPG, MAPPO, RMARL
 from sb3_rmarl.common.evaluation import evaluate_team
@@ -173,38 +172,9 @@ def test_sb3_check_env_and_seeding():
 @needs_sisl
 @pytest.mark.parametrize("algo", ["maddpg", "rmarl", "mappo"])
 def test_each_family_trains_saves_loads_and_is_attacked(algo, tmp_path):
-    env = make_marl_env(MULTIWALKER, n_envs=2, seed=0, env_kwargs=SHORT)
-    if algo == "mappo":
-        model = MAPPO("MlpPolicy", env, seed=0, n_steps=50, batch_size=50, n_epochs=2)
-    else:
-        cls, extra = (RMARL, {"gda_steps": 2, "perturbation_radius": 0.5}) if algo == "rmarl" else (MADDPG, {})
-        model = cls("MlpPolicy", env, seed=0, action_noise=noise_for(env), **FAST, **extra)
-    before = {key: value.clone() for key, value in model.policy.state_dict().items()}
-    model.learn(300)
-    assert model.num_timesteps >= 300
-    after = model.policy.state_dict()
-    assert any(not th.equal(before[key], after[key]) for key in before if after[key].dtype.is_floating_point)
-    model.save(tmp_path / "model.zip")
-    loaded = type(model).load(tmp_path / "model.zip")
-    assert_same_predictions(model, loaded, make_marl_env(MULTIWALKER, n_envs=2, seed=1, env_kwargs=SHORT))
-
-    attacks = {
-        "clean": None,
-        "noise": {"name": "truncated_normal", "std": 0.5, "low": -1.0, "high": 1.0, "radius": 0.5},
-        "pgd": {"name": "pgd", "objective": "critic" if algo != "mappo" else "action", "radius": 0.5},
-    }
-    if algo == "rmarl":
-        attacks["chi*"] = model.get_adversary()
-    report = evaluate_robustness(loaded, MULTIWALKER, attacks, n_episodes=2, env_kwargs=SHORT, seed=3)
-    results = {result.attack: result for result in report.results}
-    assert list(results) == list(attacks) and report.env_id == MULTIWALKER
-    assert all(np.isfinite(result.mean) for result in results.values())
+    results = train_save_load_and_attack(algo, MULTIWALKER, tmp_path, SHORT, seed=3)
     # the same seeded episodes: every attack changed what the team did
-    assert all(results[name].mean != results["clean"].mean for name in attacks if name != "clean")
-    again = evaluate_robustness(
-        loaded, MULTIWALKER, {"noise": attacks["noise"]}, n_episodes=2, env_kwargs=SHORT, seed=3
-    )
-    assert again.results[0].mean == results["noise"].mean
+    assert all(results[name].mean != results["clean"].mean for name in results if name != "clean")
 
 
 @needs_sisl

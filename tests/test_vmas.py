@@ -19,7 +19,7 @@ import torch as th
 from stable_baselines3.common.env_checker import check_env
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
-from vec_env_helpers import assert_same_predictions, noise_for
+from vec_env_helpers import noise_for, train_save_load_and_attack
 
 from sb3_rmarl import MADDPG, MAPPO, RMARL
 from sb3_rmarl.common.evaluation import evaluate_team
@@ -266,30 +266,7 @@ def test_sb3_sanity():
 @needs_vmas
 @pytest.mark.parametrize("algo", ["maddpg", "rmarl", "mappo"])
 def test_each_family_trains_saves_loads_and_is_attacked(algo, tmp_path):
-    env = make_marl_env(NAV, n_envs=2, seed=0, env_kwargs=SHORT)
-    if algo == "mappo":
-        model = MAPPO("MlpPolicy", env, seed=0, n_steps=50, batch_size=50, n_epochs=2)
-    else:
-        cls, extra = (RMARL, {"gda_steps": 2, "perturbation_radius": 0.5}) if algo == "rmarl" else (MADDPG, {})
-        model = cls("MlpPolicy", env, seed=0, action_noise=noise_for(env), **FAST, **extra)
-    model.learn(300)
-    assert model.num_timesteps >= 300
-    model.save(tmp_path / "model.zip")
-    loaded = type(model).load(tmp_path / "model.zip")
-    assert_same_predictions(model, loaded, make_marl_env(NAV, n_envs=2, seed=1, env_kwargs=SHORT))
-
-    attacks = {
-        "clean": None,
-        "noise": {"name": "truncated_normal", "std": 0.5},
-        "pgd": {"name": "pgd", "objective": "critic" if algo != "mappo" else "action", "radius": 0.5},
-    }
-    if algo == "rmarl":
-        attacks["chi*"] = model.get_adversary()
-    report = evaluate_robustness(loaded, NAV, attacks, n_episodes=2, env_kwargs=SHORT, n_envs=2)
-    assert [result.attack for result in report.results] == list(attacks)
-    assert report.env_id == NAV and all(np.isfinite(result.mean) for result in report.results)
-    again = evaluate_robustness(loaded, NAV, {"noise": attacks["noise"]}, n_episodes=2, env_kwargs=SHORT, n_envs=2)
-    assert again.results[0].mean == report.results[1].mean  # the same seeded episodes
+    train_save_load_and_attack(algo, NAV, tmp_path, SHORT, n_envs=2)
 
 
 @needs_vmas

@@ -10,10 +10,9 @@ RMARL's chi*, a learned attacker) runs on it.
 
 import numpy as np
 import pytest
-import torch as th
-from vec_env_helpers import assert_same_predictions, noise_for
+from vec_env_helpers import noise_for, train_save_load_and_attack
 
-from sb3_rmarl import MADDPG, MAPPO, RMARL
+from sb3_rmarl import MADDPG
 from sb3_rmarl.robustness import evaluate_robustness
 from sb3_rmarl.training.attacker import train_learned_attacker
 from sb3_rmarl.wrappers import get_agent_layout, is_cooperative, make_marl_env, registered_env_ids
@@ -76,31 +75,8 @@ def test_an_episode_equals_pettingzoo_own_and_ends_at_its_time_limit():
 
 @pytest.mark.parametrize("algo", ["maddpg", "rmarl", "mappo"])
 def test_each_family_trains_saves_loads_and_is_attacked(algo, tmp_path):
-    env = make_marl_env(WATERWORLD, n_envs=2, seed=0, env_kwargs=SHORT)
-    if algo == "mappo":
-        model = MAPPO("MlpPolicy", env, seed=0, n_steps=50, batch_size=50, n_epochs=2)
-    else:
-        cls, extra = (RMARL, {"gda_steps": 2, "perturbation_radius": 0.5}) if algo == "rmarl" else (MADDPG, {})
-        model = cls("MlpPolicy", env, seed=0, action_noise=noise_for(env), **FAST, **extra)
-    before = {key: value.clone() for key, value in model.policy.state_dict().items()}
-    model.learn(300)
-    after = model.policy.state_dict()
-    assert any(not th.equal(before[key], after[key]) for key in before if after[key].dtype.is_floating_point)
-    model.save(tmp_path / "model.zip")
-    loaded = type(model).load(tmp_path / "model.zip")
-    assert_same_predictions(model, loaded, make_marl_env(WATERWORLD, n_envs=2, seed=1, env_kwargs=SHORT))
-
-    attacks = {
-        "clean": None,
-        "noise": {"name": "truncated_normal", "std": 0.5, "low": -1.0, "high": 1.0, "radius": 0.5},
-        "pgd": {"name": "pgd", "objective": "critic" if algo != "mappo" else "action", "radius": 0.5},
-    }
-    if algo == "rmarl":
-        attacks["chi*"] = model.get_adversary()
-    report = evaluate_robustness(loaded, WATERWORLD, attacks, n_episodes=2, env_kwargs=SHORT, seed=3)
-    results = {result.attack: result for result in report.results}
-    assert list(results) == list(attacks) and all(np.isfinite(result.mean) for result in results.values())
-    assert all(results[name].mean != results["clean"].mean for name in attacks if name != "clean")
+    results = train_save_load_and_attack(algo, WATERWORLD, tmp_path, SHORT, seed=3)
+    assert all(results[name].mean != results["clean"].mean for name in results if name != "clean")
 
 
 def test_a_learned_attacker_trains_and_attacks_on_waterworld():

@@ -1,13 +1,18 @@
 """Checks shared by the VecEnv tests (test_resume, test_batched_mpe, test_grouped_subproc, the user / SISL / VMAS
 env tests): exact equality of what two VecEnvs return, of two trainings, of two models' predictions, a run state
-captured mid-episode and restored, and the exploration noise of a deterministic action head."""
+captured mid-episode and restored, the exploration noise of a deterministic action head, and each algorithm family
+trained, saved, loaded and attacked on an env."""
 
 import json
 
 import numpy as np
+import torch as th
 from stable_baselines3.common.noise import NormalActionNoise
 
+from sb3_rmarl import MADDPG, MAPPO, RMARL
 from sb3_rmarl.common.state_codec import StateDecoder, StateEncoder
+from sb3_rmarl.robustness import evaluate_robustness
+from sb3_rmarl.wrappers import make_marl_env
 from sb3_rmarl.wrappers.env_state import capture_vec_env_state, restore_vec_env_state
 
 
@@ -76,3 +81,43 @@ def assert_same_predictions(model, loaded, env):
     actual, _ = loaded.predict(obs, deterministic=True)
     assert np.array_equal(expected, actual)
     assert env.action_space.contains(actual[0])
+
+
+# off-policy settings for a few hundred steps of training
+FAST_OFF_POLICY = {"learning_starts": 100, "batch_size": 32, "train_freq": 10, "buffer_size": 2_000}
+
+
+def train_save_load_and_attack(algo, env_id, tmp_path, env_kwargs, **evaluate_kwargs):
+    """``algo`` (maddpg, rmarl or mappo) trains 300 steps on ``env_id`` (its weights change), saves and loads (the
+    same predictions), and the loaded model is tested clean, under the paper's noise, PGD and (RMARL) its chi*
+    twice on the same seeded episodes (the same numbers). Returns attack name -> result."""
+    env = make_marl_env(env_id, n_envs=2, seed=0, env_kwargs=env_kwargs)
+    if algo == "mappo":
+        model = MAPPO("MlpPolicy", env, seed=0, n_steps=50, batch_size=50, n_epochs=2)
+    else:
+        cls, extra = (RMARL, {"gda_steps": 2, "perturbation_radius": 0.5}) if algo == "rmarl" else (MADDPG, {})
+        model = cls("MlpPolicy", env, seed=0, action_noise=noise_for(env), **FAST_OFF_POLICY, **extra)
+    before = {key: value.clone() for key, value in model.policy.state_dict().items()}
+    model.learn(300)
+    assert model.num_timesteps >= 300
+    after = model.policy.state_dict()
+    assert any(not th.equal(before[key], after[key]) for key in before if after[key].dtype.is_floating_point)
+    model.save(tmp_path / "model.zip")
+    loaded = type(model).load(tmp_path / "model.zip")
+    assert_same_predictions(model, loaded, make_marl_env(env_id, n_envs=2, seed=1, env_kwargs=env_kwargs))
+    attacks = {
+        "clean": None,
+        "noise": {"name": "truncated_normal", "std": 0.5, "low": -1.0, "high": 1.0, "radius": 0.5},
+        "pgd": {"name": "pgd", "objective": "critic" if algo != "mappo" else "action", "radius": 0.5},
+    }
+    if algo == "rmarl":
+        attacks["chi*"] = model.get_adversary()
+    report = evaluate_robustness(loaded, env_id, attacks, n_episodes=2, env_kwargs=env_kwargs, **evaluate_kwargs)
+    results = {result.attack: result for result in report.results}
+    assert list(results) == list(attacks) and report.env_id == env_id
+    assert all(np.isfinite(result.mean) for result in results.values())
+    again = evaluate_robustness(
+        loaded, env_id, {"noise": attacks["noise"]}, n_episodes=2, env_kwargs=env_kwargs, **evaluate_kwargs
+    )
+    assert again.results[0].mean == results["noise"].mean  # the same seeded episodes
+    return results
