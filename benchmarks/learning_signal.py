@@ -57,8 +57,9 @@ WALKER_OFF_POLICY = {
     "learning_starts": 1_000,
     "buffer_size": 100_000,
 }
-# off-policy walkers stand up and fall again: keep the best curve point, as rl-baselines3-zoo keeps best_model
-WALKER_SELECTION = {"keep": "best", "curve_every": 5_000, "curve_episodes": 10}
+# where training rises and falls (off-policy walkers stand up and fall again, MAPPO's waterworld pursuers gain and
+# lose their catch rate): keep the best curve point, as rl-baselines3-zoo keeps best_model
+BEST_POINT = {"keep": "best", "curve_every": 5_000, "curve_episodes": 10}
 NAVIGATION_RUN = {
     "env": NAVIGATION,
     "env_kwargs": {"n_agents": 2, "max_steps": 50},
@@ -75,7 +76,7 @@ CONFIGS: dict[str, dict[str, Any]] = {
         "n_envs": 1,
         "timesteps": 80_000,
         "noise_std": 0.1,
-        **WALKER_SELECTION,
+        **BEST_POINT,
         "kwargs": {**WALKER_OFF_POLICY},
     },
     "rmarl_multiwalker": {
@@ -85,7 +86,7 @@ CONFIGS: dict[str, dict[str, Any]] = {
         "n_envs": 1,
         "timesteps": 60_000,
         "noise_std": 0.1,
-        **WALKER_SELECTION,
+        **BEST_POINT,
         "kwargs": {
             **WALKER_OFF_POLICY,
             "gda_steps": 2,
@@ -126,6 +127,8 @@ CONFIGS: dict[str, dict[str, Any]] = {
         "env_kwargs": {},
         "n_envs": 8,
         "timesteps": 200_000,
+        **BEST_POINT,
+        "curve_every": 10_000,
         "kwargs": {"n_steps": 250, "batch_size": 500, "n_epochs": 10, "learning_rate": 3e-4, "gamma": 0.99},
     },
     "maddpg_waterworld": {
@@ -135,6 +138,8 @@ CONFIGS: dict[str, dict[str, Any]] = {
         "n_envs": 1,
         "timesteps": 100_000,
         "noise_std": 0.2,
+        **BEST_POINT,
+        "curve_every": 10_000,
         "kwargs": {**WALKER_OFF_POLICY},
     },
     "rmarl_waterworld": {
@@ -144,6 +149,8 @@ CONFIGS: dict[str, dict[str, Any]] = {
         "n_envs": 1,
         "timesteps": 100_000,
         "noise_std": 0.2,
+        **BEST_POINT,
+        "curve_every": 10_000,
         "kwargs": {**WALKER_OFF_POLICY, "gda_steps": 2, "perturbation_radius": 0.05},
     },
 }

@@ -157,7 +157,8 @@ def test_blocks_of_another_release_of_a_registered_env_are_kept(tmp_path):
     path = tiny_yaml(tmp_path, "simple_spread_v99:\n  batch_size: 7\nsimple_sprad_v3:\n  batch_size: 7\n")
     with pytest.raises(ValueError, match=r"unknown env section 'simple_sprad_v3'"):
         load_hyperparams("maddpg", ENV_ID, path)
-    path = tiny_yaml(tmp_path, "simple_spread_v99:\n  batch_size: 7\n")
+    path = tiny_yaml(tmp_path, "simple_spread_v99:\n  batch_size: 7\nsisl/waterworld_v4:\n  batch_size: 7\n")
+    # waterworld's block too, on a PettingZoo that dropped it (1.26 on)
     assert load_hyperparams("maddpg", ENV_ID, path)["batch_size"] != 7
 
 

@@ -38,6 +38,9 @@ from .registry import register_env
 SISL_INSTALLED = importlib.util.find_spec("Box2D") is not None
 
 ID_PREFIX = "sisl/"
+# SISL envs of a PettingZoo release this project supports that newer releases dropped (waterworld: 1.25 only): the
+# zoo keeps their YAML blocks on any install
+DROPPED_SISL_ENV_IDS: tuple[str, ...] = ("sisl/waterworld_v4",)
 
 
 def walkers_leave(env_kwargs: dict[str, Any]) -> bool:

@@ -1,8 +1,8 @@
 """One env of a vectorised env (VMAS) as a Gymnasium joint env: what ``make_joint_env`` gives for such an id.
 
 An env registered with a ``vec_env`` builder (:func:`~sb3_rmarl.wrappers.register_env`) exists only as a
-VecEnv. Code that plays a single joint env (the learned attacker's :class:`AttackerEnv`) gets a VecEnv of one
-env seen through :class:`VecEnvJointEnv`: the same spaces, ``agent_layout`` and ``env_id``, and an episode
+VecEnv. Code that plays a single joint env (``make_joint_env`` of such an id) gets a VecEnv of one env seen
+through :class:`VecEnvJointEnv`: the same spaces, ``agent_layout`` and ``env_id``, and an episode
 that ends where the VecEnv's does.
 """
 

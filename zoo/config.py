@@ -27,7 +27,7 @@ from stable_baselines3.common.noise import ActionNoise, NormalActionNoise, Ornst
 import sb3_rmarl
 from sb3_rmarl.common.validation import require
 from sb3_rmarl.wrappers import is_registered, make_marl_env, registered_env_ids, resolve_env_id
-from sb3_rmarl.wrappers.sisl_registration import SISL_INSTALLED
+from sb3_rmarl.wrappers.sisl_registration import DROPPED_SISL_ENV_IDS, SISL_INSTALLED
 from sb3_rmarl.wrappers.vmas_registration import VMAS_INSTALLED
 
 HYPERPARAMS_DIR = Path(__file__).parent / "hyperparams"
@@ -184,6 +184,7 @@ def load_hyperparams(
             and ":" not in section
             and not _of_missing_extra(section)
             and not _of_another_release(section)
+            and section not in DROPPED_SISL_ENV_IDS
         ):
             raise ValueError(
                 f"{str(path)!r}: unknown env section {section!r}; valid: default, {VARIANTS_SECTION}, a registered "
