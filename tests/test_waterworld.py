@@ -8,6 +8,9 @@ MADDPG, RMARL and MAPPO train a few hundred steps, save and load, and the robust
 RMARL's chi*, a learned attacker) runs on it.
 """
 
+import importlib.util
+from pathlib import Path
+
 import numpy as np
 import pytest
 from vec_env_helpers import noise_for, train_save_load_and_attack
@@ -16,6 +19,7 @@ from sb3_rmarl import MADDPG
 from sb3_rmarl.robustness import evaluate_robustness
 from sb3_rmarl.training.attacker import train_learned_attacker
 from sb3_rmarl.wrappers import get_agent_layout, is_cooperative, make_marl_env, registered_env_ids
+from sb3_rmarl.zoo.config import load_hyperparams
 
 WATERWORLD = "sisl/waterworld_v4"
 pytestmark = [
@@ -90,3 +94,18 @@ def test_a_learned_attacker_trains_and_attacks_on_waterworld():
     )
     assert [result.attack for result in report.results] == ["clean", "learned"]
     assert report.results[0].mean != report.results[1].mean
+
+
+def test_the_zoo_blocks_of_waterworld_are_the_benchmark_settings():
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "learning_signal.py"
+    spec = importlib.util.spec_from_file_location("learning_signal", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    for algo in ("maddpg", "rmarl", "mappo"):
+        config = module.CONFIGS[f"{algo}_waterworld"]
+        assert config["env"] == WATERWORLD
+        block = load_hyperparams(algo, WATERWORLD)
+        expected = {**config["kwargs"], "n_timesteps": config["timesteps"], "n_envs": config["n_envs"]}
+        if "noise_std" in config:
+            expected.update(noise_type="normal", noise_std=config["noise_std"])
+        assert {key: block[key] for key in expected} == expected, algo

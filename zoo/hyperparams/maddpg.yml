@@ -71,3 +71,17 @@ sisl/multiwalker_v10:
   gradient_steps: 1
   noise_type: normal
   noise_std: 0.1
+
+# waterworld (PettingZoo 1.25 only; thrusts in [-1, 1]): the settings of benchmarks/learning_signal.py
+sisl/waterworld_v4:
+  n_timesteps: 100000
+  learning_rate: 0.0005
+  gamma: 0.99
+  tau: 0.005
+  buffer_size: 100000
+  batch_size: 256
+  learning_starts: 1000
+  train_freq: 1
+  gradient_steps: 1
+  noise_type: normal
+  noise_std: 0.2

@@ -69,3 +69,13 @@ sisl/multiwalker_v10:
   n_steps: 256
   batch_size: 512
   n_epochs: 5
+
+# waterworld (PettingZoo 1.25 only; thrusts in [-1, 1]): the settings of benchmarks/learning_signal.py
+sisl/waterworld_v4:
+  n_timesteps: 200000
+  n_envs: 8
+  continuous_actions: true
+  learning_rate: 0.0003
+  n_steps: 250
+  batch_size: 500
+  n_epochs: 10

@@ -147,3 +147,19 @@ variants:
     critic_data: {name: clean}
   # The recommended robust configuration (sb3_rmarl.rmarl.RECOMMENDED_OPTIONS; the robustness pages of docs/results/)
   robust: *robust
+
+# waterworld (PettingZoo 1.25 only; thrusts in [-1, 1]): the settings of benchmarks/learning_signal.py
+sisl/waterworld_v4:
+  n_timesteps: 100000
+  learning_rate: 0.0005
+  gamma: 0.99
+  tau: 0.005
+  buffer_size: 100000
+  batch_size: 256
+  learning_starts: 1000
+  train_freq: 1
+  gradient_steps: 1
+  noise_type: normal
+  noise_std: 0.2
+  perturbation_radius: 0.05
+  gda_steps: 2
