@@ -817,8 +817,9 @@ def matrix_markdown(results: dict[str, dict[str, Any]], settings: MatrixSettings
 
 def _message_markdown(env_id: str, rows_by_radius: dict[str, dict[str, Any]], actions: str) -> list[str]:
     """Does each victim use the message, and what of its value does the worst unseen attack leave?"""
-    if "message-zeroed" not in env_probes(env_id):
-        return []
+    uses = [row.get("message_use") for rows in rows_by_radius.values() for row in rows.values()]
+    if not any(use is not None and not use.get("waiting") for use in uses):
+        return []  # no probe has run yet (a grid made before them shows no table)
     lines = [
         f"## {env_id}: does each victim use the message?{' (sampled test actions)' if actions == 'sampled' else ''}",
         "",
