@@ -68,6 +68,16 @@ NAVIGATION_RUN = {
     "eval_episodes": 100,  # its returns vary with the start positions: more episodes for a tight interval
 }
 
+# waterworld's off-policy runs: one env, the walkers' learning settings with more exploration
+WATERWORLD_OFF_POLICY_RUN = {
+    "env": WATERWORLD,
+    "env_kwargs": {},
+    "n_envs": 1,
+    "timesteps": 100_000,
+    "noise_std": 0.2,
+    **BEST_POINT,
+    "curve_every": 10_000,
+}
 CONFIGS: dict[str, dict[str, Any]] = {
     "maddpg_multiwalker": {
         "algo": "maddpg",
@@ -131,26 +141,10 @@ CONFIGS: dict[str, dict[str, Any]] = {
         "curve_every": 10_000,
         "kwargs": {"n_steps": 250, "batch_size": 500, "n_epochs": 10, "learning_rate": 3e-4, "gamma": 0.99},
     },
-    "maddpg_waterworld": {
-        "algo": "maddpg",
-        "env": WATERWORLD,
-        "env_kwargs": {},
-        "n_envs": 1,
-        "timesteps": 100_000,
-        "noise_std": 0.2,
-        **BEST_POINT,
-        "curve_every": 10_000,
-        "kwargs": {**WALKER_OFF_POLICY},
-    },
+    "maddpg_waterworld": {"algo": "maddpg", **WATERWORLD_OFF_POLICY_RUN, "kwargs": {**WALKER_OFF_POLICY}},
     "rmarl_waterworld": {
         "algo": "rmarl",
-        "env": WATERWORLD,
-        "env_kwargs": {},
-        "n_envs": 1,
-        "timesteps": 100_000,
-        "noise_std": 0.2,
-        **BEST_POINT,
-        "curve_every": 10_000,
+        **WATERWORLD_OFF_POLICY_RUN,
         "kwargs": {**WALKER_OFF_POLICY, "gda_steps": 2, "perturbation_radius": 0.05},
     },
 }
