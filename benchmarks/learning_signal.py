@@ -68,23 +68,26 @@ NAVIGATION_RUN = {
     "eval_episodes": 100,  # its returns vary with the start positions: more episodes for a tight interval
 }
 
-# waterworld's off-policy runs: one env, the walkers' learning settings with more exploration
+# waterworld's off-policy runs: one env; at the walkers' settings the actors saturate their thrust, whose
+# penalty then costs more than the food they catch, so a stronger penalty on the actors' raw outputs, a shorter
+# horizon and larger batches
 WATERWORLD_OFF_POLICY_RUN = {
     "env": WATERWORLD,
     "env_kwargs": {},
     "n_envs": 1,
-    "timesteps": 100_000,
-    "noise_std": 0.2,
+    "timesteps": 60_000,
+    "noise_std": 0.1,
     **BEST_POINT,
     "curve_every": 10_000,
 }
+WATERWORLD_OFF_POLICY = {**WALKER_OFF_POLICY, "gamma": 0.95, "batch_size": 512, "actor_regularization": 0.1}
 CONFIGS: dict[str, dict[str, Any]] = {
     "maddpg_multiwalker": {
         "algo": "maddpg",
         "env": MULTIWALKER,
         "env_kwargs": {},
         "n_envs": 1,
-        "timesteps": 80_000,
+        "timesteps": 160_000,
         "noise_std": 0.1,
         **BEST_POINT,
         "kwargs": {**WALKER_OFF_POLICY},
@@ -141,11 +144,12 @@ CONFIGS: dict[str, dict[str, Any]] = {
         "curve_every": 10_000,
         "kwargs": {"n_steps": 250, "batch_size": 500, "n_epochs": 10, "learning_rate": 3e-4, "gamma": 0.99},
     },
-    "maddpg_waterworld": {"algo": "maddpg", **WATERWORLD_OFF_POLICY_RUN, "kwargs": {**WALKER_OFF_POLICY}},
+    "maddpg_waterworld": {"algo": "maddpg", **WATERWORLD_OFF_POLICY_RUN, "kwargs": {**WATERWORLD_OFF_POLICY}},
     "rmarl_waterworld": {
         "algo": "rmarl",
         **WATERWORLD_OFF_POLICY_RUN,
-        "kwargs": {**WALKER_OFF_POLICY, "gda_steps": 2, "perturbation_radius": 0.05},
+        "timesteps": 40_000,
+        "kwargs": {**WATERWORLD_OFF_POLICY, "gda_steps": 2, "perturbation_radius": 0.05},
     },
 }
 ALGORITHMS = {"maddpg": MADDPG, "rmarl": RMARL, "mappo": MAPPO}

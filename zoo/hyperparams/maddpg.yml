@@ -60,7 +60,7 @@ simple_world_comm_v3:
 # (rl-baselines3-zoo's keys); the settings of benchmarks/learning_signal.py, whose committed result
 # does not clear the learning-signal bar (the walkers stand in some episodes only): a starting point
 sisl/multiwalker_v10:
-  n_timesteps: 80000
+  n_timesteps: 160000
   learning_rate: 0.0005
   gamma: 0.99
   tau: 0.005
@@ -74,14 +74,15 @@ sisl/multiwalker_v10:
 
 # waterworld (PettingZoo 1.25 only; thrusts in [-1, 1]): the settings of benchmarks/learning_signal.py
 sisl/waterworld_v4:
-  n_timesteps: 100000
+  n_timesteps: 60000
   learning_rate: 0.0005
-  gamma: 0.99
+  gamma: 0.95
   tau: 0.005
   buffer_size: 100000
-  batch_size: 256
+  batch_size: 512
   learning_starts: 1000
   train_freq: 1
   gradient_steps: 1
+  actor_regularization: 0.1
   noise_type: normal
-  noise_std: 0.2
+  noise_std: 0.1

@@ -150,16 +150,17 @@ variants:
 
 # waterworld (PettingZoo 1.25 only; thrusts in [-1, 1]): the settings of benchmarks/learning_signal.py
 sisl/waterworld_v4:
-  n_timesteps: 100000
+  n_timesteps: 40000
   learning_rate: 0.0005
-  gamma: 0.99
+  gamma: 0.95
   tau: 0.005
   buffer_size: 100000
-  batch_size: 256
+  batch_size: 512
   learning_starts: 1000
   train_freq: 1
   gradient_steps: 1
+  actor_regularization: 0.1
   noise_type: normal
-  noise_std: 0.2
+  noise_std: 0.1
   perturbation_radius: 0.05
   gda_steps: 2
