@@ -68,9 +68,9 @@ NAVIGATION_RUN = {
     "eval_episodes": 100,  # its returns vary with the start positions: more episodes for a tight interval
 }
 
-# waterworld's off-policy runs: one env; at the walkers' settings the actors saturate their thrust, whose
-# penalty then costs more than the food they catch, so a stronger penalty on the actors' raw outputs, a shorter
-# horizon and larger batches
+# waterworld's off-policy runs: one env; at the walkers' settings the actors thrust hard from the start and pay
+# more in thrust penalties than the food they catch brings, so a stronger penalty on the actors' raw outputs, a
+# shorter horizon and larger batches
 WATERWORLD_OFF_POLICY_RUN = {
     "env": WATERWORLD,
     "env_kwargs": {},
