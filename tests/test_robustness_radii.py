@@ -17,6 +17,7 @@ from sb3_rmarl.zoo.robustness_matrix import (
     collect_matrix,
     collect_results,
     frontier_verdict,
+    grid_timing,
     matrix_markdown,
     mode_attacks,
     plan_matrix,
@@ -309,3 +310,25 @@ def test_the_results_page_of_a_swept_grid_is_its_report(tmp_path):
     assert page.startswith(f"{title}: sweep\n") and page.rstrip("\n").endswith(body.rstrip("\n"))
     assert "[frontier.png](../../results/robustness/sweep/frontier.png)" in page
     assert "| 0.5 | yes | yes | yes | yes | yes | +2.0% | yes | yes |" in page
+
+
+def test_the_wall_time_table_sums_what_the_finished_jobs_recorded(tmp_path):
+    settings = _synthetic_grid(tmp_path, radii=(0.5,))
+    jobs = plan_matrix([SPREAD], VICTIMS, [0, 1], radii=[0.5])
+    # two trainings of the paper RMARL finished (one resumed: its seconds are every stint's), one attacker
+    for seed, seconds in ((0, 1000.0), (1, 2600.0)):
+        grid.write_json(
+            MatrixJob("train", SPREAD, "rmarl", seed, radius=0.5).result_path(tmp_path), {"wall_time_s": seconds}
+        )
+    grid.write_json(MatrixJob("attacker", SPREAD, "maddpg", 0, radius=0.5).result_path(tmp_path), {"seconds": 140.0})
+    # the synthetic tests recorded no time: finished, with no seconds to sum
+    timing = grid_timing(jobs, tmp_path, 7200.0, {"robust": "rmarl"})
+    groups = timing["groups"]
+    assert groups["train robust"] == {"planned": 2, "done": 2, "seconds": [1000.0, 2600.0]}
+    assert groups["learned attacker, deterministic victim"]["seconds"] == [140.0]
+    assert groups["test clean"]["done"] == groups["test clean"]["planned"] > 0 and groups["test clean"]["seconds"] == []
+    report = matrix_markdown(collect_results(tmp_path, [SPREAD], VICTIMS, settings, None), settings, timing)
+    assert "| train robust | 2 / 2 | 1800 | 1.00 |" in report
+    done = sum(group["done"] for group in groups.values())
+    assert f"Job times summed: 1.04 h for {done} of {len(jobs)} jobs; the grid's wall time so far" in report
+    assert report.rstrip().endswith("(every run of it): 2.00 h.")

@@ -393,6 +393,71 @@ class MatrixJob:
         return True
 
 
+def job_seconds(job: MatrixJob, output: str | Path) -> float | None:
+    """The seconds a finished job ran (a resumed training: every stint), ``None`` before it finished or where
+    an older grid did not record them."""
+    result = grid.read_result(job, output)
+    if result is None:
+        return None
+    seconds = result.get("seconds" if job.kind == "attacker" else "wall_time_s")
+    return None if seconds is None else float(seconds)
+
+
+def _timing_group(job: MatrixJob, names: dict[str, str]) -> str:
+    if job.kind == "train":
+        return f"train {names.get(job.victim, job.victim)}"
+    if job.kind == "attacker":
+        return f"learned attacker, {job.actions} victim"
+    return f"test {ATTACK_LABELS[job.attack.split(':')[0]]}"
+
+
+def grid_timing(
+    jobs: list[MatrixJob], output: str | Path, wall_time_s: float | None, aliases: dict[str, str] | None = None
+) -> dict[str, Any]:
+    """Per group of jobs (each victim's trainings, the attackers per victim mode, the tests per attack): jobs
+    planned, finished, and the seconds of those that recorded them; and the grid's wall time so far.
+
+    :param aliases: victim -> the victim whose runs it uses (:func:`run_victims`): trainings are named by the
+        first victim that uses them.
+    """
+    names = {run: victim for victim, run in reversed(list((aliases or {}).items()))}
+    groups: dict[str, dict[str, Any]] = {}
+    for job in jobs:
+        group = groups.setdefault(_timing_group(job, names), {"planned": 0, "done": 0, "seconds": []})
+        group["planned"] += 1
+        if grid.is_done(job, output):
+            group["done"] += 1
+            seconds = job_seconds(job, output)
+            if seconds is not None:
+                group["seconds"].append(seconds)
+    return {"groups": groups, "wall_time_s": wall_time_s}
+
+
+def timing_markdown(timing: dict[str, Any]) -> list[str]:
+    """The wall-time table of :func:`grid_timing`."""
+    lines = [
+        "## Wall time",
+        "",
+        "Seconds per finished job (one core and one torch thread each, beside the grid's other workers; a "
+        "resumed training counts every stint) and their sum per group.",
+        "",
+        "| jobs | finished / planned | mean s per job | summed h |",
+        "|---|---|---|---|",
+    ]
+    total = 0.0
+    for name, group in timing["groups"].items():
+        seconds = group["seconds"]
+        total += sum(seconds)
+        mean = f"{np.mean(seconds):.0f}" if seconds else "-"
+        lines.append(f"| {name} | {group['done']} / {group['planned']} | {mean} | {sum(seconds) / 3600:.2f} |")
+    done = sum(group["done"] for group in timing["groups"].values())
+    planned = sum(group["planned"] for group in timing["groups"].values())
+    summed = f"Job times summed: {total / 3600:.2f} h for {done} of {planned} jobs"
+    if timing.get("wall_time_s") is not None:
+        summed += f"; the grid's wall time so far (every run of it): {timing['wall_time_s'] / 3600:.2f} h"
+    return [*lines, "", summed + ".", ""]
+
+
 def _mode_suffix(actions: str) -> str:
     return "" if actions == "deterministic" else f"~{actions}"
 
@@ -777,9 +842,12 @@ _TEST_ACTIONS_SUFFIX = {
 }
 
 
-def matrix_markdown(results: dict[str, dict[str, Any]], settings: MatrixSettings) -> str:
+def matrix_markdown(
+    results: dict[str, dict[str, Any]], settings: MatrixSettings, timing: dict[str, Any] | None = None
+) -> str:
     """The report of :func:`collect_results`' output (radius key -> test-action mode -> summary): the bar's
-    verdict per scenario and radius, then per radius and mode the tables of every scenario."""
+    verdict per scenario and radius, then per radius and mode the tables of every scenario, then the wall
+    times of :func:`grid_timing` where given."""
     modes = list(dict.fromkeys(actions for by_mode in results.values() for actions in by_mode))
     radii = ", ".join(results)
     base = ", ".join(ATTACK_LABELS[attack] for attack in BASE_UNSEEN_ATTACKS)
@@ -812,6 +880,8 @@ def matrix_markdown(results: dict[str, dict[str, Any]], settings: MatrixSettings
     for key, by_mode in results.items():
         for actions, summary in by_mode.items():
             lines += _summary_markdown(summary, key, actions, len(settings.seeds))
+    if timing is not None:
+        lines += timing_markdown(timing)
     return "\n".join(lines)
 
 
@@ -1277,12 +1347,18 @@ def reuse_reproduce_runs(reproduce_dir: Path, jobs: list[MatrixJob], settings: M
 
 
 def write_report(
-    output: Path, env_ids: list[str], victims: list[str], settings: MatrixSettings, aliases: dict[str, str]
+    output: Path,
+    env_ids: list[str],
+    victims: list[str],
+    settings: MatrixSettings,
+    aliases: dict[str, str],
+    timing: dict[str, Any] | None = None,
 ) -> dict[str, dict[str, Any]]:
-    """``matrix.md`` and the figures (``matrix[_d<r>][_<mode>].png``, ``frontier[_<mode>].png``) from the
-    finished tests; returns :func:`collect_results`' output."""
+    """``matrix.md`` (with the wall times of :func:`grid_timing` where given) and the figures
+    (``matrix[_d<r>][_<mode>].png``, ``frontier[_<mode>].png``) from the finished tests; returns
+    :func:`collect_results`' output."""
     results = collect_results(output, env_ids, victims, settings, aliases)
-    (output / "matrix.md").write_text(matrix_markdown(results, settings))
+    (output / "matrix.md").write_text(matrix_markdown(results, settings, timing))
     for index, actions in enumerate(settings.test_actions):
         suffix = "" if index == 0 else f"_{actions}"
         for radius in settings.radii:
@@ -1321,7 +1397,8 @@ def robustness(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     )
     start = time.perf_counter()
     failures, signum = grid.execute_grid("robustness", jobs, settings, args)
-    results = write_report(output, env_ids, victims, settings, aliases)
+    wall_time_s = grid.accumulated_wall_time(output / "matrix.json", start)
+    results = write_report(output, env_ids, victims, settings, aliases, grid_timing(jobs, output, wall_time_s, aliases))
     statuses = grid.statuses_of(jobs, output)
     grid.write_json(
         output / "matrix.json",
@@ -1331,7 +1408,7 @@ def robustness(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
             "results_by_radius": results,
             "verdicts": frontier_verdicts(results),
             "jobs": statuses,
-            "wall_time_s": grid.accumulated_wall_time(output / "matrix.json", start),
+            "wall_time_s": wall_time_s,
         },
     )
     print((output / "matrix.md").read_text())
