@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from sb3_rmarl.zoo import grid
+from sb3_rmarl.zoo.cli import main
 from sb3_rmarl.zoo.config import load_hyperparams
 from sb3_rmarl.zoo.robustness_matrix import (
     BASE_ATTACKS,
@@ -332,3 +333,19 @@ def test_the_wall_time_table_sums_what_the_finished_jobs_recorded(tmp_path):
     done = sum(group["done"] for group in groups.values())
     assert f"Job times summed: 1.04 h for {done} of {len(jobs)} jobs; the grid's wall time so far" in report
     assert report.rstrip().endswith("(every run of it): 2.00 h.")
+
+
+def test_report_only_writes_the_report_of_the_finished_jobs_and_runs_nothing(tmp_path, capsys):
+    _synthetic_grid(tmp_path, radii=(0.5,))
+    # every training is missing: a grid that ran anything would train for minutes and write its train.json
+    argv = ["robustness", "--envs", SPREAD, "--victims", *VICTIMS, "--seeds", "0", "1", "--radii", "0.5"]
+    assert main([*argv, "-o", str(tmp_path), "--report-only", "--no-progress"]) == 0
+    assert "--report-only runs none" in capsys.readouterr().out
+    assert not list(tmp_path.glob("runs/*/*/train.json"))
+    matrix = json.loads((tmp_path / "matrix.json").read_text())
+    assert list(matrix["victims"]) == VICTIMS and "missing" in matrix["jobs"].values()
+    report = (tmp_path / "matrix.md").read_text()
+    assert "| maddpg | -50.1 +- 1.3 | -65.1 +- 1.3 |" in report  # the finished tests, over both seeds
+    # rmarl:robust reads the runs of the variant it names (worst_case_clean_critic): none here, so it waits
+    assert "| rmarl:robust | waiting | waiting |" in report and "| 0.5 | waiting |" in report
+    assert "| train rmarl | 0 / 2 | - | 0.00 |" in report

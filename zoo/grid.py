@@ -249,6 +249,11 @@ def add_backend_arguments(parser: Any, default_output: str) -> None:
     parser.add_argument("--ray-address", default="", help="an existing Ray cluster (default: start a local one)")
     parser.add_argument("-o", "--output", default=default_output, help="grid folder (reruns resume it)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--report-only",
+        action="store_true",
+        help="write the report (tables, figures, JSON) of the finished jobs; run nothing",
+    )
 
 
 def add_test_envs_argument(parser: Any) -> None:
@@ -328,6 +333,9 @@ def execute_grid(name: str, jobs: list[Any], settings: Any, args: Any) -> tuple[
     """Run the missing jobs of ``jobs`` with a progress bar; returns (failures, stopping signal or 0)."""
     output = Path(settings.output)
     todo = [job for job in jobs if not is_done(job, output)]
+    if getattr(args, "report_only", False):
+        print(f"{name}: {len(jobs)} jobs in the grid, {len(jobs) - len(todo)} done; --report-only runs none")
+        return [], 0
     print(f"{name}: {len(jobs)} jobs in the grid, {len(jobs) - len(todo)} already done, {len(todo)} to run")
     progress = None if args.no_progress else _progress_bar(name, len(todo))
     failures: list[str] = []

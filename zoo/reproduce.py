@@ -223,9 +223,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--deterministic", action="store_true", help="test with deterministic actions (default: sampled, as the paper)"
     )
     parser.add_argument("--yaml-dir", default="", help="a folder of <algo>.yml files instead of zoo/hyperparams/")
-    parser.add_argument(
-        "--report-only", action="store_true", help="write the tables, figure and JSON of what has finished; run nothing"
-    )
     grid.add_backend_arguments(parser, default_output="results/reproduce")
 
 
@@ -277,10 +274,7 @@ def reproduce(args: argparse.Namespace) -> dict[str, Any]:
         [(job.key, run_dir(output, job) / "config.yml", job_hyperparams(job, settings)) for job in finished]
     )
     start = time.perf_counter()
-    if getattr(args, "report_only", False):
-        failures, signum = [], 0
-    else:
-        failures, signum = grid.execute_grid("reproduce", jobs, settings, args)
+    failures, signum = grid.execute_grid("reproduce", jobs, settings, args)
     summary = paper_report.collect(output, env_ids, algos, seeds)
     wall_time = grid.accumulated_wall_time(output / "results.json", start)
     report_settings = {
