@@ -90,6 +90,8 @@ CONFIGS: dict[str, dict[str, Any]] = {
         "timesteps": 160_000,
         "noise_std": 0.1,
         **BEST_POINT,
+        # its episodes end either way (the package carried or dropped): too bimodal for 20 to bound the mean
+        "eval_episodes": 100,
         "kwargs": {**WALKER_OFF_POLICY},
     },
     "rmarl_multiwalker": {
