@@ -10,7 +10,8 @@ Waterworld exists only on PettingZoo 1.25 (``make test-waterworld`` builds that 
 ``.venv-waterworld/bin/python benchmarks/learning_signal.py --runs mappo_waterworld ...``; without ``--runs`` the
 configurations whose env this install registers run.
 
-Each run plays ``--eval-episodes`` seeded evaluation episodes (the same episodes for every policy) with a random
+Each run plays its ``eval_episodes`` (20 unless it says; ``--eval-episodes`` overrides every run's) seeded
+evaluation episodes (the same episodes for every policy) with a random
 policy (uniform actions), the untrained model's deterministic policy and, after ``timesteps`` training steps,
 the trained deterministic policy. A learning signal: the trained mean team return above the better of the two
 baselines by more than three times the sum of their 95% confidence half-widths (the bar of the slow learning
@@ -298,7 +299,12 @@ def main() -> None:
     installed = [name for name in sorted(CONFIGS) if CONFIGS[name]["env"] in registered_env_ids()]
     parser.add_argument("--runs", nargs="+", choices=sorted(CONFIGS), default=installed)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--eval-episodes", type=int, default=20, help="evaluation episodes (a run's own count wins)")
+    parser.add_argument(
+        "--eval-episodes",
+        type=int,
+        default=None,
+        help="override every run's evaluation episodes (default: its own, else 20)",
+    )
     parser.add_argument("--timesteps", type=int, default=0, help="override every run's training steps")
     parser.add_argument("--tag", default="", help="suffix of the result file names")
     parser.add_argument("--curve-every", type=int, default=10_000, help="steps between learning-curve points")
@@ -311,7 +317,9 @@ def main() -> None:
         config = dict(CONFIGS[name])
         if args.timesteps > 0:
             config["timesteps"] = args.timesteps
-        result = run(name, config, args.seed, args.eval_episodes, args.curve_every)
+        if args.eval_episodes is not None:
+            config["eval_episodes"] = args.eval_episodes
+        result = run(name, config, args.seed, 20, args.curve_every)
         path = args.out / f"{name}{args.tag}.json"
         path.write_text(json.dumps(result, indent=1) + "\n")
         print(f"wrote {path}", flush=True)
