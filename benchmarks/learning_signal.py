@@ -152,7 +152,9 @@ CONFIGS: dict[str, dict[str, Any]] = {
         "algo": "rmarl",
         **WATERWORLD_OFF_POLICY_RUN,
         "timesteps": 40_000,
-        "kwargs": {**WATERWORLD_OFF_POLICY, "gda_steps": 2, "perturbation_radius": 0.05},
+        # one descent-ascent step per update, so its actors take MADDPG's steps (at 2 they peaked early, below
+        # the signal bar, and fell back: the envs guide)
+        "kwargs": {**WATERWORLD_OFF_POLICY, "gda_steps": 1, "perturbation_radius": 0.05},
     },
 }
 ALGORITHMS = {"maddpg": MADDPG, "rmarl": RMARL, "mappo": MAPPO}

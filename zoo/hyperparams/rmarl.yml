@@ -163,4 +163,4 @@ sisl/waterworld_v4:
   noise_type: normal
   noise_std: 0.1
   perturbation_radius: 0.05
-  gda_steps: 2
+  gda_steps: 1
