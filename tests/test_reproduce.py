@@ -118,7 +118,8 @@ def test_reproduce_writes_tables_figure_and_json_then_redoes_nothing(tmp_path):
     report = run(reproduce_command(yaml_dir, output, "--algos", "rmarl", "maddpg", "mappo", "--seeds", "0", "1",
                                    "--report-only"))  # fmt: skip
     assert report.returncode == 0, report.stderr
-    assert "jobs in the grid" not in report.stdout and result_files(output) == before
+    assert "32 jobs in the grid, 16 done; --report-only runs none" in report.stdout
+    assert result_files(output) == before
     assert json.loads((output / "results.json").read_text())["results"]["simple_spread_v3"]["train"]["RMARL"][
         "seeds"
     ] == [0]
