@@ -151,7 +151,6 @@ CONFIGS: dict[str, dict[str, Any]] = {
     "rmarl_waterworld": {
         "algo": "rmarl",
         **WATERWORLD_OFF_POLICY_RUN,
-        "timesteps": 40_000,
         # one descent-ascent step per update, so its actors take MADDPG's steps (at 2 they peaked early, below
         # the signal bar, and fell back: the envs guide)
         "kwargs": {**WATERWORLD_OFF_POLICY, "gda_steps": 1, "perturbation_radius": 0.05},

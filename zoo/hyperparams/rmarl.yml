@@ -150,7 +150,7 @@ variants:
 
 # waterworld (PettingZoo 1.25 only; thrusts in [-1, 1]): the settings of benchmarks/learning_signal.py
 sisl/waterworld_v4:
-  n_timesteps: 40000
+  n_timesteps: 60000
   learning_rate: 0.0005
   gamma: 0.95
   tau: 0.005
