@@ -14,6 +14,7 @@ from sb3_rmarl.zoo.paper_report import (
     NOT_REPRODUCED,
     NOT_RUN,
     calibration_lines,
+    ci95_of_difference,
     claim_verdicts,
     coadaptation_lines,
     paired_difference,
@@ -190,3 +191,13 @@ def test_the_coadaptation_table_reads_rmarl_clean_against_its_own_chi_paired_ove
     assert "no clear difference" in "\n".join(coadaptation_lines(summary))
     del summary[ENV]["test"]["RMARL (clean)"]
     assert coadaptation_lines(summary) == []
+
+
+def test_welch_interval_of_a_difference_of_means_over_seeds():
+    # variances 1 and 4 over 3 seeds each: se^2 = 1/3 + 4/3; Welch's dof (5/3)^2 / ((1/3)^2 / 2 + (4/3)^2 / 2)
+    # = 2.94, rounded down to 2 (t = 4.303)
+    assert ci95_of_difference([1.0, 2.0, 3.0], [2.0, 4.0, 6.0]) == pytest.approx(4.303 * math.sqrt(5 / 3))
+    # equal spreads of 5 seeds: 8 dof (t = 2.306)
+    values = [0.0, 1.0, 2.0, 3.0, 4.0]
+    assert ci95_of_difference(values, [v + 10 for v in values]) == pytest.approx(2.306 * math.sqrt(2 * 2.5 / 5))
+    assert ci95_of_difference([1.0], [2.0, 3.0]) is None and ci95_of_difference([1.0, 1.0], [2.0, 2.0]) == 0.0

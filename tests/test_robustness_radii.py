@@ -265,8 +265,14 @@ def test_per_radius_tables_verdicts_and_the_frontier_from_a_synthetic_matrix(tmp
     ):
         assert heading in report
     verdicts = [line for line in report.splitlines() if line.startswith(("| 0.5 |", "| 1 |"))]
+    # the clean cost's interval: Welch over two seeds 0.2 apart each (2 dof), 4.303 * sqrt(0.02 / 2 + 0.02 / 2),
+    # as a share of MADDPG's 50.1
+    assert results["0.5"]["deterministic"][SPREAD]["rmarl:robust"]["clean_cost_ci95"] == pytest.approx(
+        4.303 * 0.02**0.5 / 50.1
+    )
+    assert "clean_cost_ci95" not in results["0.5"]["deterministic"][SPREAD]["maddpg"]
     assert verdicts == [
-        "| 0.5 | yes | yes | yes | yes | yes | +2.0% | yes | yes |",
+        "| 0.5 | yes | yes | yes | yes | yes | +2.0% +- 1.2% | yes | yes |",
         "| 1 | yes | yes | yes | yes | n/a (d > 0.5) | n/a (d > 0.5) | n/a (d > 0.5) | yes |",
     ]
     robust = next(line for line in report.splitlines() if line.startswith("| rmarl:robust | -72.1 +- 1.3 (PGD"))
@@ -288,7 +294,7 @@ def test_a_waiting_cell_is_never_a_result(tmp_path):
     report = matrix_markdown(results, settings)
     maddpg = next(line for line in report.splitlines() if line.startswith("| maddpg |") and "waiting (1/2" in line)
     assert maddpg.endswith("| waiting | +0.0% |")  # its worst unseen reward: waiting, the clean cost is measured
-    assert "| 0.5 | waiting | yes | yes | waiting | waiting | +2.0% | waiting | waiting |" in report
+    assert "| 0.5 | waiting | yes | yes | waiting | waiting | +2.0% +- 1.2% | waiting | waiting |" in report
     # the frontier leaves the point out and names it
     by_radius = {key: by_mode["deterministic"] for key, by_mode in results.items()}
     assert plot_frontier(by_radius, tmp_path / "f.png").is_file()
@@ -310,7 +316,7 @@ def test_the_results_page_of_a_swept_grid_is_its_report(tmp_path):
     title, _, body = matrix_markdown(results, settings).partition("\n")
     assert page.startswith(f"{title}: sweep\n") and page.rstrip("\n").endswith(body.rstrip("\n"))
     assert "[frontier.png](../../results/robustness/sweep/frontier.png)" in page
-    assert "| 0.5 | yes | yes | yes | yes | yes | +2.0% | yes | yes |" in page
+    assert "| 0.5 | yes | yes | yes | yes | yes | +2.0% +- 1.2% | yes | yes |" in page
 
 
 def test_the_wall_time_table_sums_what_the_finished_jobs_recorded(tmp_path):

@@ -13,6 +13,7 @@ Our numbers sit beside the paper's on the paper's reward scale (where a conversi
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -135,6 +136,21 @@ def ci95_over_seeds(values: list[float] | np.ndarray) -> float | None:
     if len(values) < 2:
         return None
     return float(_T975.get(len(values) - 1, 1.96) * values.std(ddof=1) / np.sqrt(len(values)))
+
+
+def ci95_of_difference(values: list[float] | np.ndarray, others: list[float] | np.ndarray) -> float | None:
+    """Half width of Welch's 95% interval of ``mean(values) - mean(others)``, two independent sets of per-seed
+    values (``None`` where either has one value). The Welch-Satterthwaite degrees of freedom are rounded down,
+    so the interval errs wide."""
+    values, others = np.asarray(values, dtype=np.float64), np.asarray(others, dtype=np.float64)
+    if len(values) < 2 or len(others) < 2:
+        return None
+    shares = values.var(ddof=1) / len(values), others.var(ddof=1) / len(others)
+    variance = sum(shares)
+    if variance == 0:
+        return 0.0
+    dof = variance**2 / (shares[0] ** 2 / (len(values) - 1) + shares[1] ** 2 / (len(others) - 1))
+    return float(_T975.get(max(1, math.floor(dof)), 1.96) * math.sqrt(variance))
 
 
 # The paper's three claims (its Section VI-C): RMARL's row of a table against the baselines' rows it is

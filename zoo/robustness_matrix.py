@@ -85,7 +85,7 @@ from sb3_rmarl.zoo.config import (
     read_yaml,
 )
 from sb3_rmarl.zoo.driver import train_run
-from sb3_rmarl.zoo.paper_report import ci95_over_seeds, save_figure
+from sb3_rmarl.zoo.paper_report import ci95_of_difference, ci95_over_seeds, save_figure
 
 # the attacks of the first matrices (d = 1): the worst case over them is what the new attacks are measured against
 BASE_ATTACKS = ("clean", "noise", "uniform", "pgd-critic", "pgd-action", "learned", "chi-own", "chi-transfer")
@@ -607,6 +607,8 @@ def collect_matrix(
         for row in rows.values():
             if reference is not None and "clean" in row["cells"]:
                 row["clean_cost"] = _clean_cost(row["cells"]["clean"]["mean"], reference["mean"])
+                if row is not rows.get("maddpg"):
+                    row["clean_cost_ci95"] = _clean_cost_ci95(row["cells"]["clean"], reference)
                 if "teams" in reference and "teams" in row["cells"]["clean"]:
                     row["team_clean_cost"] = {
                         team: _clean_cost(cell["mean"], reference["teams"][team]["mean"])
@@ -728,6 +730,17 @@ def _clean_cost(clean: float, reference: float) -> float:
     return (reference - clean) / abs(reference)
 
 
+def _clean_cost_ci95(clean: dict[str, Any], reference: dict[str, Any]) -> float | None:
+    """The 95% half width of :func:`_clean_cost` over seeds: Welch's interval of the difference of the clean
+    means (independent trainings), as a share of the reference's mean (taken as exact)."""
+    half_width = ci95_of_difference(reference["per_seed"], clean["per_seed"])
+    return None if half_width is None else half_width / abs(reference["mean"])
+
+
+def _cost_text(cost: float, ci95: float | None) -> str:
+    return f"{cost:+.1%}" if ci95 is None else f"{cost:+.1%} +- {ci95:.1%}"
+
+
 def _verdict(worst: float, maddpg_worst: float, rmarl_worst: float, clean_cost: float) -> dict[str, bool]:
     passed = (worst > maddpg_worst, worst > rmarl_worst, clean_cost <= MAX_CLEAN_COST)
     verdict = dict(zip(OUTCOME_CRITERIA, passed))
@@ -810,7 +823,13 @@ def frontier_verdict(rows: dict[str, Any], radius: float) -> dict[str, Any] | No
         cost = rows[RECOMMENDED].get("clean_cost")
         cheap = None if cost is None else cost <= MAX_CLEAN_COST
         gain = _all_of([beats, cheap])
-        verdict.update(beats_maddpg_worst_unseen=beats, clean_cost=cost, clean_cost_at_most_5pct=cheap, gain=gain)
+        verdict.update(
+            beats_maddpg_worst_unseen=beats,
+            clean_cost=cost,
+            clean_cost_ci95=rows[RECOMMENDED].get("clean_cost_ci95"),
+            clean_cost_at_most_5pct=cheap,
+            gain=gain,
+        )
     verdict["meets"] = _all_of([not_dominated, gain])
     return verdict
 
@@ -863,8 +882,9 @@ def matrix_markdown(
         "others once. Cells: mean over seeds +- 95% CI (Student t over seeds); 'waiting': not every seed's "
         "test has run yet (k/n: seeds finished). 'worst unseen' = the lowest mean over every attack except "
         f"clean and the victim's own chi*; 'worst, base attacks' = the same over the first matrices' attacks "
-        f"({base}); 'clean cost' = share of MADDPG's clean reward lost. 'Clearly better' = the 95% intervals "
-        "do not overlap.",
+        f"({base}); 'clean cost' = share of MADDPG's clean reward lost (+- the 95% half width of Welch's interval "
+        "of the two clean means over seeds, as a share of MADDPG's: whether the seeds resolve the 5% of the bar, "
+        "which is judged on the means). 'Clearly better' = the 95% intervals do not overlap.",
         "",
     ]
     verdicts = frontier_verdicts(results)
@@ -951,7 +971,8 @@ def _verdict_markdown(env_id: str, by_radius: dict[str, dict[str, Any]], mode_te
         ]
         if verdict["gain_applies"]:
             cost = verdict["clean_cost"]
-            gain = [_mark(verdict["beats_maddpg_worst_unseen"]), "waiting" if cost is None else f"{cost:+.1%}"]
+            cost_text = "waiting" if cost is None else _cost_text(cost, verdict.get("clean_cost_ci95"))
+            gain = [_mark(verdict["beats_maddpg_worst_unseen"]), cost_text]
             gain.append(_mark(verdict["gain"]))
         else:
             gain = [f"n/a (d > {GAIN_MAX_RADIUS:g})"] * 3
@@ -993,7 +1014,11 @@ def _summary_markdown(summary: dict[str, Any], key: str, actions: str, n_seeds: 
                 worst = [_worst_text(row.get(name), value, ci_key) for name in ("worst_base", "worst_unseen")]
                 cost = row.get("clean_cost")
                 # no clean cost without MADDPG in the grid; waiting while a clean test is
-                cost_text = ("waiting" if "maddpg" in rows else "-") if cost is None else f"{cost:+.1%}"
+                cost_text = (
+                    ("waiting" if "maddpg" in rows else "-")
+                    if cost is None
+                    else _cost_text(cost, row.get("clean_cost_ci95"))
+                )
                 lines.append(f"| {victim} | " + " | ".join([*cells, *worst, cost_text]) + " |")
             lines.append("")
         lines += _new_attacks_markdown(env_id, rows, key, actions)
