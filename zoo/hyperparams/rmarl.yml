@@ -120,8 +120,9 @@ variants:
   # Gumbel-Softmax action distribution (not of a deterministic action), at a delta of 3 PGD steps in the l_inf
   # ball of the training radius (not SA-DDPG's SGLD or convex bound, not ERNIE's Stackelberg form), at a fixed
   # radius and weight (SA-DDPG ramps the radius up), beside MADDPG's centralized critics on true observations
-  # (ERNIE also regularises against changes of the other agents' actions; we do not). RMARL's adversary still
-  # trains, but no actor ever sees it.
+  # (ERNIE also regularises against changes of the other agents' actions; we do not), and its actors take RMARL's
+  # gda_steps steps on each minibatch (SA-DDPG and MADDPG take one). RMARL's adversary still trains, but no actor
+  # ever sees it.
   sa_maddpg:
     perturbation_sampling: {clean_prob: 1.0}
     critic_data: {name: clean}
