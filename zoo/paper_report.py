@@ -140,8 +140,8 @@ def ci95_over_seeds(values: list[float] | np.ndarray) -> float | None:
 
 def ci95_of_difference(values: list[float] | np.ndarray, others: list[float] | np.ndarray) -> float | None:
     """Half width of Welch's 95% interval of ``mean(values) - mean(others)``, two independent sets of per-seed
-    values (``None`` where either has one value). The Welch-Satterthwaite degrees of freedom are rounded down,
-    so the interval errs wide."""
+    values (``None`` where either has one value). The Welch-Satterthwaite degrees of freedom are rounded down
+    (a wider interval); beyond 10 the normal's 1.96 is used, as in :func:`ci95_over_seeds`."""
     values, others = np.asarray(values, dtype=np.float64), np.asarray(others, dtype=np.float64)
     if len(values) < 2 or len(others) < 2:
         return None

@@ -732,7 +732,8 @@ def _clean_cost(clean: float, reference: float) -> float:
 
 def _clean_cost_ci95(clean: dict[str, Any], reference: dict[str, Any]) -> float | None:
     """The 95% half width of :func:`_clean_cost` over seeds: Welch's interval of the difference of the clean
-    means (independent trainings), as a share of the reference's mean (taken as exact)."""
+    means, as a share of the reference's mean (taken as exact). Not :func:`paired_difference`: two victims'
+    seed s share test episodes but not training, whose runs diverge, so their seeds do not pair."""
     half_width = ci95_of_difference(reference["per_seed"], clean["per_seed"])
     return None if half_width is None else half_width / abs(reference["mean"])
 
