@@ -17,6 +17,7 @@ from sb3_rmarl.zoo.robustness_matrix import (
     check_untagged_radius,
     collect_matrix,
     collect_results,
+    frontier_overview_markdown,
     frontier_verdict,
     grid_timing,
     matrix_markdown,
@@ -24,6 +25,7 @@ from sb3_rmarl.zoo.robustness_matrix import (
     plan_matrix,
     plot_frontier,
     run_victims,
+    threat_pick,
     victim_attacks,
 )
 
@@ -253,6 +255,51 @@ def test_the_frontier_verdict_on_hand_made_rows():
     assert frontier_verdict(references, 0.5) is None  # no recommended victim in the grid
 
 
+def test_what_to_pick_at_a_threat_radius_on_hand_made_rows():
+    def row(clean, worst, cost, ci=1.0):
+        cells = {"clean": {"mean": clean, "ci95": ci}}
+        return {"cells": cells, "worst_unseen": {"attack": "learned", "mean": worst, "ci95": ci}, "clean_cost": cost}
+
+    rows = {"maddpg": row(-50.0, -120.0, 0.0), "m3ddpg": row(-50.5, -119.0, 0.01), "rmarl": row(-70.0, -90.0, 0.4)}
+    # within 5% clean cost M3DDPG has the best worst case, not clearly above MADDPG's; paper-RMARL's is, at 40%
+    pick = threat_pick({**rows, "rmarl:robust": row(-54.0, -110.0, 0.08)})
+    assert pick["cheap"]["victim"] == "m3ddpg" and pick["cheap"]["clearly_above_maddpg"] is False
+    assert pick["most_robust"]["victim"] == "rmarl" and pick["most_robust"]["clearly_above_maddpg"] is True
+    assert pick["most_robust"]["clean_cost"] == 0.4
+    cheap_and_robust = threat_pick({**rows, "rmarl:robust": row(-51.0, -100.0, 0.02)})
+    assert cheap_and_robust["cheap"]["victim"] == "rmarl:robust" and cheap_and_robust["cheap"]["clearly_above_maddpg"]
+    # a victim whose worst case is still waiting could beat the pick: no pick yet
+    assert threat_pick({**rows, "rmarl:robust": {"cells": {"clean": {"mean": -51.0}}, "clean_cost": 0.02}}) is None
+    assert threat_pick({"m3ddpg": rows["m3ddpg"]}) is None  # the clean cost's reference is not a victim
+    # MADDPG alone: the pick is MADDPG, never "clearly above" itself
+    alone = threat_pick({"maddpg": rows["maddpg"]})
+    assert alone["cheap"]["victim"] == alone["most_robust"]["victim"] == "maddpg"
+    assert alone["cheap"]["clearly_above_maddpg"] is False
+
+
+def test_the_frontier_overview_over_grids_from_synthetic_matrices(tmp_path):
+    settings = _synthetic_grid(tmp_path)
+    results = collect_results(tmp_path, [SPREAD], VICTIMS, settings, None)
+    page = frontier_overview_markdown({"frontier_simple_spread": results}).splitlines()
+    assert page[0] == "# The clean-vs-worst-case frontier: every scenario and radius"
+    lines = [line for line in page if line.startswith(f"| {SPREAD} |")]
+    # radii ascending; the gain criterion only at d <= 0.5 (see the per-grid report's verdicts)
+    assert lines[0] == (
+        f"| {SPREAD} | 0.5 | -51.1 +- 1.3 | -70.1 +- 1.3 (learned attacker) | -50.1 +- 1.3 "
+        "| -90.1 +- 1.3 (learned attacker) | yes | yes | +2.0% +- 1.2% | yes |"
+    )
+    assert lines[1].startswith(f"| {SPREAD} | 1 | -51.1 +- 1.3 | -150.1 +- 1.3 (search critic) |")
+    assert lines[1].endswith("| yes | n/a (d > 0.5) | +2.0% +- 1.2% | yes |")
+    # at 0.5 the recommended victim's worst case is 20 above MADDPG's at 2% clean cost; at 1 the search finds
+    # -150 for it, and no victim's worst case is above MADDPG's -130
+    assert lines[2].startswith(f"| {SPREAD} | 0.5 | rmarl:robust | -70.1 +- 1.3 (learned attacker) | +2.0% +- 1.2% |")
+    assert lines[2].endswith("| rmarl:robust (a clearly better worst case at most 5% clean cost) |")
+    assert lines[3].startswith(f"| {SPREAD} | 1 | maddpg | -130.1 +- 1.3 (learned attacker) | +0.0% | maddpg |")
+    assert lines[3].endswith("| maddpg (no victim's worst case is clearly above its) |")
+    # one section pair per test-action mode of the grids
+    assert sum(line.startswith("## The bar per scenario and radius") for line in page) == len(settings.test_actions)
+
+
 def test_per_radius_tables_verdicts_and_the_frontier_from_a_synthetic_matrix(tmp_path):
     settings = _synthetic_grid(tmp_path)
     results = collect_results(tmp_path, [SPREAD], VICTIMS, settings, None)
@@ -317,6 +364,24 @@ def test_the_results_page_of_a_swept_grid_is_its_report(tmp_path):
     assert page.startswith(f"{title}: sweep\n") and page.rstrip("\n").endswith(body.rstrip("\n"))
     assert "[frontier.png](../../results/robustness/sweep/frontier.png)" in page
     assert "| 0.5 | yes | yes | yes | yes | yes | +2.0% +- 1.2% | yes | yes |" in page
+
+
+def test_the_frontier_overview_page_covers_every_frontier_grid(tmp_path):
+    spec = importlib.util.spec_from_file_location("results_pages", ROOT / "scripts" / "results_pages.py")
+    results_pages = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(results_pages)
+    assert results_pages.frontier_overview_page(tmp_path) is None  # no grid has written its matrix yet
+    folder = tmp_path / "results" / "robustness" / "frontier_spread"
+    settings = _synthetic_grid(folder)
+    results = collect_results(folder, [SPREAD], VICTIMS, settings, None)
+    matrix = {"settings": {**settings.__dict__, "output": str(folder)}, "victims": dict(zip(VICTIMS, VICTIMS))}
+    grid.write_json(folder / "matrix.json", {**matrix, "results_by_radius": results})
+    (folder / "frontier.png").write_bytes(b"\x89PNG")
+    page = results_pages.frontier_overview_page(tmp_path)
+    title, _, body = frontier_overview_markdown({"frontier_spread": results}).partition("\n")
+    assert page.startswith(f"{title}\n") and page.rstrip("\n").endswith(body.rstrip("\n"))
+    links = "[frontier_spread](robustness_frontier_spread.md), [frontier.png](../../results/robustness/frontier_spread/"
+    assert links in page
 
 
 def test_the_wall_time_table_sums_what_the_finished_jobs_recorded(tmp_path):

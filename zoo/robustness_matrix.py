@@ -855,6 +855,131 @@ def frontier_verdicts(results: dict[str, dict[str, Any]]) -> dict[str, dict[str,
     return verdicts
 
 
+def threat_pick(rows: dict[str, Any]) -> dict[str, Any] | None:
+    """What the measured frontier says to pick at one scenario and radius, among the victims of the grid:
+
+    - ``cheap``: of the victims whose clean cost is at most :data:`MAX_CLEAN_COST` (on the means; MADDPG's own
+      is 0, so there is always one), the one with the highest mean worst unseen reward;
+    - ``most_robust``: the victim with the highest mean worst unseen reward, whatever its clean cost;
+
+    each with its worst unseen cell, its clean cost and whether that worst case is clearly above MADDPG's
+    (:func:`clearly_better`). ``None`` while MADDPG is not a victim or any victim's clean or worst unseen cell
+    waits: a pick over the finished victims only could name one that a waiting victim beats.
+    """
+    if "maddpg" not in rows or any(_frontier_point(row) is None or "clean_cost" not in row for row in rows.values()):
+        return None
+    maddpg_worst = rows["maddpg"]["worst_unseen"]
+
+    def best(victims: list[str]) -> dict[str, Any]:
+        victim = max(victims, key=lambda name: rows[name]["worst_unseen"]["mean"])
+        row = rows[victim]
+        return {
+            "victim": victim,
+            "worst_unseen": row["worst_unseen"],
+            "clean_cost": row["clean_cost"],
+            "clean_cost_ci95": row.get("clean_cost_ci95"),
+            "clearly_above_maddpg": victim != "maddpg" and clearly_better(row["worst_unseen"], maddpg_worst),
+        }
+
+    cheap = [victim for victim, row in rows.items() if row["clean_cost"] <= MAX_CLEAN_COST]
+    return {"cheap": best(cheap), "most_robust": best(list(rows))}
+
+
+def _pick_text(pick: dict[str, Any]) -> str:
+    """The advice of a :func:`threat_pick`: a robust victim only where its worst case is clearly better."""
+    cheap, robust = pick["cheap"], pick["most_robust"]
+    if cheap["clearly_above_maddpg"]:
+        return f"{cheap['victim']} (a clearly better worst case at most {MAX_CLEAN_COST:.0%} clean cost)"
+    if robust["clearly_above_maddpg"]:
+        cost = _cost_text(robust["clean_cost"], robust["clean_cost_ci95"])
+        return f"{robust['victim']} if its worst case is worth {cost} of clean reward, else maddpg"
+    return "maddpg (no victim's worst case is clearly above its)"
+
+
+def frontier_overview_markdown(grids: dict[str, dict[str, dict[str, Any]]]) -> str:
+    """One page over several grids (name -> :func:`collect_results`' output, e.g. one grid per scenario): per
+    test-action mode, the bar's verdict (:func:`frontier_verdict`) and what to pick (:func:`threat_pick`) at
+    every scenario and radius, radii ascending."""
+    points = [
+        (actions, env_id, float(key), rows)
+        for results in grids.values()
+        for key, by_mode in results.items()
+        for actions, summary in by_mode.items()
+        for env_id, rows in summary.items()
+    ]
+    modes = list(dict.fromkeys(actions for actions, *_ in points))
+    lines = [
+        "# The clean-vs-worst-case frontier: every scenario and radius",
+        "",
+        f"Per scenario and attack radius d: {RECOMMENDED}'s bar ((a) not dominated by "
+        f"{', '.join(DOMINANCE_REFERENCES)}: none has both a clearly better clean and a clearly better worst "
+        f"unseen reward; (b) at d <= {GAIN_MAX_RADIUS:g} only: a worst unseen reward clearly above MADDPG's at a "
+        f"clean cost of at most {MAX_CLEAN_COST:.0%}), and what the measured points say to pick: of the victims "
+        f"within {MAX_CLEAN_COST:.0%} of MADDPG's clean reward (means), the one with the best worst unseen reward; "
+        "the victim with the best worst unseen reward of all and its clean cost; a robust victim is advised only "
+        "where its worst case is clearly above MADDPG's (the 95% intervals over seeds do not overlap). Rewards: "
+        "team sum, mpe2 scale, mean over seeds +- 95% CI.",
+        "",
+    ]
+    for actions in modes:
+        mode_text = _TEST_ACTIONS_SUFFIX[actions]
+        chosen = sorted((point for point in points if point[0] == actions), key=lambda point: point[1:3])
+        lines += [
+            f"## The bar per scenario and radius ({RECOMMENDED}{mode_text})",
+            "",
+            f"| scenario | d | {RECOMMENDED} clean | {RECOMMENDED} worst unseen | maddpg clean | maddpg worst unseen "
+            "| (a) not dominated | (b) worst unseen clearly above MADDPG's | clean cost | meets the bar |",
+            "|---" * 10 + "|",
+        ]
+        for _, env_id, radius, rows in chosen:
+            verdict = frontier_verdict(rows, radius)
+            if verdict is None:
+                continue
+            own, maddpg = rows[RECOMMENDED], rows.get("maddpg", {"cells": {}})
+            cost = own.get("clean_cost")
+            gain = [
+                _mark(verdict["beats_maddpg_worst_unseen"])
+                if verdict["gain_applies"]
+                else f"n/a (d > {GAIN_MAX_RADIUS:g})",
+                "waiting" if cost is None else _cost_text(cost, own.get("clean_cost_ci95")),
+            ]
+            cells = [
+                text
+                for victim_row in (own, maddpg)
+                for text in (
+                    _format(victim_row["cells"].get("clean"), missing="waiting"),
+                    _worst_text(victim_row.get("worst_unseen")),
+                )
+            ]
+            row = [env_id, f"{radius:g}", *cells, _mark(verdict["not_dominated"]), *gain, _mark(verdict["meets"])]
+            lines.append("| " + " | ".join(row) + " |")
+        lines += [
+            "",
+            f"## What to pick at each threat radius{mode_text}",
+            "",
+            f"| scenario | d | best worst case within {MAX_CLEAN_COST:.0%} clean cost | its worst unseen | its clean "
+            "cost | most robust | its worst unseen | its clean cost | pick |",
+            "|---" * 9 + "|",
+        ]
+        for _, env_id, radius, rows in chosen:
+            pick = threat_pick(rows)
+            if pick is None:
+                lines.append(f"| {env_id} | {radius:g} |" + " waiting |" * 7)
+                continue
+            cells = [
+                text
+                for entry in (pick["cheap"], pick["most_robust"])
+                for text in (
+                    entry["victim"],
+                    _worst_text(entry["worst_unseen"]),
+                    _cost_text(entry["clean_cost"], entry["clean_cost_ci95"]),
+                )
+            ]
+            lines.append("| " + " | ".join([env_id, f"{radius:g}", *cells, _pick_text(pick)]) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
 # what a mode's section headers add (the deterministic tables keep the headers they had before the modes)
 _TEST_ACTIONS_SUFFIX = {
     "deterministic": "",
@@ -1159,9 +1284,9 @@ def _teams_markdown(env_id: str, rows: dict[str, Any], key: str, actions: str, n
     return [*lines, ""]
 
 
-def _format(cell: dict[str, Any] | None, key: str = "mean", ci_key: str = "ci95") -> str:
+def _format(cell: dict[str, Any] | None, key: str = "mean", ci_key: str = "ci95", missing: str = "-") -> str:
     if cell is None or key not in cell:
-        return "-"
+        return missing
     ci = cell.get(ci_key)
     return f"{cell[key]:.1f}" + ("" if ci is None else f" +- {ci:.1f}")
 
