@@ -349,17 +349,27 @@ def test_a_waiting_cell_is_never_a_result(tmp_path):
     assert plot_frontier(nothing, tmp_path / "none.png") is None and not (tmp_path / "none.png").exists()
 
 
-def test_the_results_page_of_a_swept_grid_is_its_report(tmp_path):
-    folder = tmp_path / "results" / "robustness" / "sweep"
+def _results_pages():
+    spec = importlib.util.spec_from_file_location("results_pages", ROOT / "scripts" / "results_pages.py")
+    results_pages = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(results_pages)
+    return results_pages
+
+
+def _committed_grid(root, name):
+    """A synthetic grid in ``root``'s results folder as a finished run leaves it: tests, matrix.json, figure."""
+    folder = root / "results" / "robustness" / name
     settings = _synthetic_grid(folder)
     results = collect_results(folder, [SPREAD], VICTIMS, settings, None)
     matrix = {"settings": {**settings.__dict__, "output": str(folder)}, "victims": dict(zip(VICTIMS, VICTIMS))}
     grid.write_json(folder / "matrix.json", {**matrix, "results_by_radius": results})
     (folder / "frontier.png").write_bytes(b"\x89PNG")
-    spec = importlib.util.spec_from_file_location("results_pages", ROOT / "scripts" / "results_pages.py")
-    results_pages = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(results_pages)
-    page = results_pages.robustness_page("sweep")(tmp_path)
+    return settings, results
+
+
+def test_the_results_page_of_a_swept_grid_is_its_report(tmp_path):
+    settings, results = _committed_grid(tmp_path, "sweep")
+    page = _results_pages().robustness_page("sweep")(tmp_path)
     title, _, body = matrix_markdown(results, settings).partition("\n")
     assert page.startswith(f"{title}: sweep\n") and page.rstrip("\n").endswith(body.rstrip("\n"))
     assert "[frontier.png](../../results/robustness/sweep/frontier.png)" in page
@@ -367,16 +377,9 @@ def test_the_results_page_of_a_swept_grid_is_its_report(tmp_path):
 
 
 def test_the_frontier_overview_page_covers_every_frontier_grid(tmp_path):
-    spec = importlib.util.spec_from_file_location("results_pages", ROOT / "scripts" / "results_pages.py")
-    results_pages = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(results_pages)
+    results_pages = _results_pages()
     assert results_pages.frontier_overview_page(tmp_path) is None  # no grid has written its matrix yet
-    folder = tmp_path / "results" / "robustness" / "frontier_spread"
-    settings = _synthetic_grid(folder)
-    results = collect_results(folder, [SPREAD], VICTIMS, settings, None)
-    matrix = {"settings": {**settings.__dict__, "output": str(folder)}, "victims": dict(zip(VICTIMS, VICTIMS))}
-    grid.write_json(folder / "matrix.json", {**matrix, "results_by_radius": results})
-    (folder / "frontier.png").write_bytes(b"\x89PNG")
+    _, results = _committed_grid(tmp_path, "frontier_spread")
     page = results_pages.frontier_overview_page(tmp_path)
     title, _, body = frontier_overview_markdown({"frontier_spread": results}).partition("\n")
     assert page.startswith(f"{title}\n") and page.rstrip("\n").endswith(body.rstrip("\n"))
