@@ -204,9 +204,9 @@ def performance_page(root: Path = ROOT) -> str | None:
     return "\n".join(lines).rstrip("\n") + "\n"
 
 
-def _grid_results(folder: Path) -> tuple[dict, MatrixSettings, dict[str, str], dict[str, dict]]:
-    """A robustness grid folder's ``matrix.json``, settings, victims (name -> the victim whose runs it uses) and
-    results collected from its tests by the grid's own report code."""
+def _grid_results(folder: Path) -> tuple[dict, MatrixSettings, dict[str, str], list[str], dict[str, dict]]:
+    """A robustness grid folder's ``matrix.json``, settings, victims (name -> the victim whose runs it uses),
+    scenarios and results collected from its tests by the grid's own report code."""
     data = json.loads((folder / "matrix.json").read_text())
     settings = MatrixSettings.from_dict({**data["settings"], "output": str(folder.relative_to(folder.parents[2]))})
     if "victims" in data:
@@ -215,7 +215,7 @@ def _grid_results(folder: Path) -> tuple[dict, MatrixSettings, dict[str, str], d
     else:  # a grid from before radii: one summary per scenario, its victims under their own names
         env_ids = list(data["results"])
         victims = {victim: victim for victim in data["results"][env_ids[0]]}
-    return data, settings, victims, collect_results(folder, env_ids, list(victims), settings, victims)
+    return data, settings, victims, env_ids, collect_results(folder, env_ids, list(victims), settings, victims)
 
 
 def robustness_page(grid: str) -> Callable[[Path], str | None]:
@@ -225,8 +225,7 @@ def robustness_page(grid: str) -> Callable[[Path], str | None]:
         folder = root / "results" / "robustness" / grid
         if not (folder / "matrix.json").is_file():
             return None
-        data, settings, victims, results = _grid_results(folder)
-        env_ids = list(next(iter(next(iter(results.values())).values())))
+        data, settings, victims, env_ids, results = _grid_results(folder)
         jobs = plan_matrix(
             env_ids, list(dict.fromkeys(victims.values())), settings.seeds, settings.test_actions, settings.radii
         )
@@ -257,7 +256,7 @@ def frontier_overview_page(root: Path = ROOT) -> str | None:
     folders = sorted(path.parent for path in (root / "results" / "robustness").glob("frontier_*/matrix.json"))
     if not folders:
         return None
-    title, _, body = frontier_overview_markdown({f.name: _grid_results(f)[3] for f in folders}).partition("\n")
+    title, _, body = frontier_overview_markdown({f.name: _grid_results(f)[-1] for f in folders}).partition("\n")
     sources = []
     for folder in folders:
         figures = [name for name in FRONTIER_FIGURES if (folder / name).is_file()]
