@@ -59,6 +59,8 @@ _ADVERSARY_ROLES = ("adversary", "leadadversary", "eve")
 OBSERVATION_FIELDS: dict[str, dict[str, dict[str, tuple[int, ...]]]] = {
     "simple_speaker_listener": {"listener_0": {"message": (8, 9, 10)}},
 }
+# the fields that are one-hot codes (the speaker's message: one word of three, exactly one-hot in deterministic play)
+ONE_HOT_FIELDS: dict[str, tuple[str, ...]] = {"simple_speaker_listener": ("message",)}
 
 
 def scenario_name(env_id: str) -> str:
@@ -144,6 +146,7 @@ def scenario_registration(env_id: str) -> EnvRegistration:
         reward_scale=name if has_paper_scale(name) else None,
         action_modes=True,
         observation_fields=OBSERVATION_FIELDS.get(scenario_name(name)),
+        one_hot_fields=ONE_HOT_FIELDS.get(scenario_name(name), ()),
     )
 
 

@@ -30,6 +30,7 @@ def register_mpe2() -> None:
             action_modes=scenario.action_modes,
             batched=_batched if env_id in BATCHED_SCENARIOS else None,
             observation_fields=scenario.observation_fields,
+            one_hot_fields=scenario.one_hot_fields,
         )
         register_alias(f"mpe/{env_id}", env_id)  # mpe2's own name
 

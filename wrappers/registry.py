@@ -96,6 +96,9 @@ class EnvRegistration:
     :param observation_fields: named entries of agents' observations, agent -> field -> entry indices (e.g.
         speaker_listener's ``{"listener_0": {"message": (8, 9, 10)}}``), for diagnostics that ablate a field (the
         robustness grid's message-use table).
+    :param one_hot_fields: the names of the fields that are one-hot codes (speaker_listener's ``("message",)``):
+        :meth:`one_hot_inputs` gives them to the policies, whose actors can decode them (``policy_kwargs=
+        {"one_hot_inputs": ...}``, :mod:`sb3_rmarl.common.one_hot`).
     """
 
     env_id: str
@@ -108,6 +111,16 @@ class EnvRegistration:
     vec_env: Callable[..., Any] | None = None
     agents_leave: bool | Callable[[dict[str, Any]], bool] = False
     observation_fields: Mapping[str, Mapping[str, tuple[int, ...]]] | None = None
+    one_hot_fields: tuple[str, ...] = ()
+
+    def one_hot_inputs(self) -> dict[str, list[list[int]]]:
+        """Agent -> the entry indices of each of its one-hot codes (``policy_kwargs={"one_hot_inputs": ...}``);
+        empty where the env declares none."""
+        codes: dict[str, list[list[int]]] = {}
+        for field in self.one_hot_fields:
+            for agent, entries in self.fields_named(field).items():
+                codes.setdefault(agent, []).append(entries)
+        return codes
 
     def fields_named(self, field: str) -> dict[str, list[int]]:
         """Agent -> the entry indices of ``field`` in its observation, for the agents whose observation has it."""
@@ -174,6 +187,7 @@ def register_env(
     vec_env: Callable[..., Any] | None = None,
     agents_leave: bool | Callable[[dict[str, Any]], bool] = False,
     observation_fields: Mapping[str, Mapping[str, Sequence[int]]] | None = None,
+    one_hot_fields: Sequence[str] = (),
 ) -> EnvRegistration:
     """Register a PettingZoo env under ``env_id`` (see the module doc).
 
@@ -211,6 +225,12 @@ def register_env(
             f"agents_leave of {env_id!r} must be True, False or a function of the env kwargs, got {agents_leave!r}"
         )
     fields = _check_observation_fields(env_id, observation_fields)
+    named = {name for per_agent in (fields or {}).values() for name in per_agent}
+    if isinstance(one_hot_fields, str) or not all(name in named for name in one_hot_fields):
+        raise ValueError(
+            f"one_hot_fields of {env_id!r} must be names of its observation_fields ({sorted(named)}), "
+            f"got {one_hot_fields!r}"
+        )
     existing = _REGISTRY.get(env_id)
     if existing is not None and existing.factory is not factory:
         raise ValueError(
@@ -218,7 +238,17 @@ def register_env(
             "choose another id"
         )
     registration = EnvRegistration(
-        env_id, factory, teams, env_state, reward_scale, action_modes, batched, vec_env, agents_leave, fields
+        env_id,
+        factory,
+        teams,
+        env_state,
+        reward_scale,
+        action_modes,
+        batched,
+        vec_env,
+        agents_leave,
+        fields,
+        tuple(one_hot_fields),
     )
     _REGISTRY[env_id] = registration
     return registration

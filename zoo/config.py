@@ -26,7 +26,7 @@ from stable_baselines3.common.noise import ActionNoise, NormalActionNoise, Ornst
 
 import sb3_rmarl
 from sb3_rmarl.common.validation import require
-from sb3_rmarl.wrappers import is_registered, make_marl_env, registered_env_ids, resolve_env_id
+from sb3_rmarl.wrappers import get_registration, is_registered, make_marl_env, registered_env_ids, resolve_env_id
 from sb3_rmarl.wrappers.sisl_registration import DROPPED_SISL_ENV_IDS, SISL_INSTALLED
 from sb3_rmarl.wrappers.vmas_registration import VMAS_INSTALLED
 
@@ -37,7 +37,9 @@ PAPER_BUDGET_STEPS = 250_000
 # rl-baselines3-zoo's exploration noise keys, which become the algorithm's ``action_noise``
 NOISE_KEYS = {"noise_type", "noise_std"}
 NOISE_TYPES = {"normal": NormalActionNoise, "ornstein-uhlenbeck": OrnsteinUhlenbeckActionNoise}
-RUN_KEYS = {"n_timesteps", "n_envs", "env_kwargs", "continuous_actions", "batched_env"} | NOISE_KEYS
+# ``decode_one_hot: true``: the actors read the one-hot codes the env's registration declares decoded
+# (``policy_kwargs.one_hot_inputs``, sb3_rmarl.common.one_hot); a no-op on an env that declares none
+RUN_KEYS = {"n_timesteps", "n_envs", "env_kwargs", "continuous_actions", "batched_env", "decode_one_hot"} | NOISE_KEYS
 # the id prefixes of envs that an optional extra registers: their blocks are kept where the extra is missing
 OPTIONAL_ENV_PREFIXES = {"sisl/": SISL_INSTALLED, "vmas/": VMAS_INSTALLED}
 # Constructor arguments the zoo sets itself (from the command line), never from a file.
@@ -126,9 +128,16 @@ def action_noise(run: dict[str, Any], action_space: spaces.Space, env_id: str) -
 
 
 def model_kwargs(run: dict[str, Any], kwargs: dict[str, Any], env: Any, env_id: str) -> dict[str, Any]:
-    """The constructor arguments of a run: ``kwargs``, with the ``action_noise`` of its noise keys for ``env``."""
+    """The constructor arguments of a run: ``kwargs``, with the ``action_noise`` of its noise keys for ``env`` and the
+    one-hot codes ``decode_one_hot`` asks the actors to decode."""
     noise = action_noise(run, env.action_space, env_id)
-    return kwargs if noise is None else {**kwargs, "action_noise": noise}
+    kwargs = kwargs if noise is None else {**kwargs, "action_noise": noise}
+    decode = run.get("decode_one_hot", False)
+    require(isinstance(decode, bool), "decode_one_hot", "true or false", decode)
+    codes = get_registration(env_id).one_hot_inputs() if decode else {}
+    if codes:
+        kwargs = {**kwargs, "policy_kwargs": {**(kwargs.get("policy_kwargs") or {}), "one_hot_inputs": codes}}
+    return kwargs
 
 
 _FLOAT = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+$")

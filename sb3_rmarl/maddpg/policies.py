@@ -23,6 +23,7 @@ from sb3_rmarl.common.action_heads import (
 )
 from sb3_rmarl.common.batched import BatchedMLP, activation_name, get_activation
 from sb3_rmarl.common.layout import AgentLayout
+from sb3_rmarl.common.one_hot import check_one_hot_inputs, decoded, one_hot_groups
 
 # Adam's multi-tensor loop: bitwise the same updates as the per-tensor default, fewer dispatches
 # (about 15% faster per step on CPU for these small networks).
@@ -72,6 +73,10 @@ class MADDPGPolicy(BasePolicy):
         tanh squashed to the bounds, explored with ``action_noise``), or ``"auto"`` (default: the Gumbel-Softmax
         head for discrete actions and for Box actions in ``[0, 1]``, the deterministic head for other Box bounds).
     :param optimizer_kwargs: extra keyword arguments of Adam (besides the learning rate).
+    :param one_hot_inputs: observation entries that are one-hot codes, agent -> list of each code's entry indices
+        (an env registration's :meth:`~sb3_rmarl.wrappers.EnvRegistration.one_hot_inputs`): the actors read each
+        code as the one-hot vector of its argmax, which no perturbation of l_inf radius below 1/2 changes
+        (:mod:`sb3_rmarl.common.one_hot`). Default: none; the critics always read the raw observation.
     """
 
     def __init__(
@@ -85,6 +90,7 @@ class MADDPGPolicy(BasePolicy):
         activation_fn: str | type[nn.Module] = "relu",
         action_head: str = "auto",
         optimizer_kwargs: dict[str, Any] | None = None,
+        one_hot_inputs: dict[str, list[list[int]]] | None = None,
     ):
         super().__init__(observation_space, action_space, optimizer_kwargs=optimizer_kwargs)
         if action_head not in (*ACTION_HEADS, "auto"):
@@ -102,6 +108,8 @@ class MADDPGPolicy(BasePolicy):
         self.critic_net_arch = [int(size) for size in (critic_net_arch or net_arch)]
         self.activation_fn = activation_name(activation_fn)
         self.action_head = action_head
+        self.one_hot_inputs = check_one_hot_inputs(one_hot_inputs, layout)
+        self.one_hot_groups = one_hot_groups(self.one_hot_inputs, layout)
 
         n_agents, act_dim = layout.n_agents, layout.max_act_dim
         self.register_buffer("act_mask", th.as_tensor(layout.act_mask()))
@@ -147,7 +155,7 @@ class MADDPGPolicy(BasePolicy):
     def actor_output(self, obs: th.Tensor, target: bool = False) -> th.Tensor:
         """Raw actor outputs (logits, or pre-tanh values): ``[batch, n_agents, max_act_dim]``."""
         actor = self.actor_target if target else self.actor
-        return actor(obs.transpose(0, 1)).transpose(0, 1)
+        return actor(decoded(obs, self.one_hot_groups).transpose(0, 1)).transpose(0, 1)
 
     def to_actions(self, raw: th.Tensor, deterministic: bool = False) -> th.Tensor:
         """Critic-side actions from raw actor outputs (see :mod:`sb3_rmarl.common.action_heads`)."""
@@ -247,4 +255,6 @@ class MADDPGPolicy(BasePolicy):
             action_head=self.action_head,
             optimizer_kwargs=self.optimizer_kwargs,
         )
+        if self.one_hot_inputs:
+            data["one_hot_inputs"] = self.one_hot_inputs
         return data

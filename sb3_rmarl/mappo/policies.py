@@ -22,6 +22,7 @@ from sb3_rmarl.common.action_heads import (
 )
 from sb3_rmarl.common.batched import BatchedLinear, BatchedMLP, activation_name, get_activation
 from sb3_rmarl.common.layout import AgentLayout
+from sb3_rmarl.common.one_hot import check_one_hot_inputs, decoded, one_hot_groups
 from sb3_rmarl.common.validation import check_number
 
 # the rollout buffer keeps each agent's action as one float32, which holds every whole number up to this exactly
@@ -128,6 +129,8 @@ class MAPPOPolicy(BasePolicy):
     :param ortho_init: orthogonal initialisation (see :func:`_orthogonal_init`); else ``nn.Linear``'s.
     :param log_std_init: initial log-std of the Gaussian, in the [-1, 1] action scale.
     :param optimizer_kwargs: extra keyword arguments of Adam (default ``eps=1e-5``, as SB3's PPO).
+    :param one_hot_inputs: observation entries that are one-hot codes, which the actors read decoded (as
+        :class:`~sb3_rmarl.maddpg.MADDPGPolicy`'s; the value networks read the raw observation).
     """
 
     def __init__(
@@ -145,6 +148,7 @@ class MAPPOPolicy(BasePolicy):
         ortho_init: bool = True,
         log_std_init: float = -0.5,
         optimizer_kwargs: dict[str, Any] | None = None,
+        one_hot_inputs: dict[str, list[list[int]]] | None = None,
     ):
         super().__init__(observation_space, action_space, optimizer_kwargs={"eps": 1e-5, **(optimizer_kwargs or {})})
         for name, arch in (("net_arch", net_arch), ("critic_net_arch", critic_net_arch or net_arch)):
@@ -161,6 +165,8 @@ class MAPPOPolicy(BasePolicy):
         self.activation_fn = activation_name(activation_fn)
         self.share_parameters = layout.is_homogeneous if share_parameters is None else share_parameters
         self.ortho_init, self.log_std_init = ortho_init, float(log_std_init)
+        self.one_hot_inputs = check_one_hot_inputs(one_hot_inputs, layout)
+        self.one_hot_groups = one_hot_groups(self.one_hot_inputs, layout)
 
         n_agents, act_dim = layout.n_agents, layout.max_act_dim
         self.register_buffer("obs_mask", th.as_tensor(layout.obs_mask()))
@@ -224,7 +230,7 @@ class MAPPOPolicy(BasePolicy):
     # ----- actors ------------------------------------------------------------------------------
     def actor_output(self, obs: th.Tensor) -> th.Tensor:
         """Raw actor outputs (logits, or Gaussian means in [-1, 1] scale): ``[batch, n_agents, max_act_dim]``."""
-        masked = (obs * self.obs_mask).transpose(0, 1)
+        masked = (decoded(obs, self.one_hot_groups) * self.obs_mask).transpose(0, 1)
         return self._stacked(self.actor, masked).transpose(0, 1) * self.act_mask
 
     def _log_std(self) -> th.Tensor:
@@ -336,4 +342,6 @@ class MAPPOPolicy(BasePolicy):
             log_std_init=self.log_std_init,
             optimizer_kwargs=self.optimizer_kwargs,
         )
+        if self.one_hot_inputs:
+            data["one_hot_inputs"] = self.one_hot_inputs
         return data

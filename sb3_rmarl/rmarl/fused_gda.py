@@ -29,9 +29,11 @@ them; an actor half-step against another adversary module (``opponent``: a snaps
 fixed direction (``fixed_direction``: the per-sample worst case).
 
 Supported: ReLU or tanh actors and critics, the ``gumbel_softmax`` (soft or straight-through hard)
-and ``deterministic`` heads. :func:`fused_gda_unsupported` names what is not; RMARL then uses the
-autograd reference. Extra actor losses are the caller's (:class:`~sb3_rmarl.rmarl.gda.FusedGDA` adds
-their autograd gradient to this step's actor gradient before the clipping).
+and ``deterministic`` heads, actors that decode one-hot codes of their input (``one_hot_inputs``: decoded
+in the forward, no input gradient on the code's entries, as autograd's). :func:`fused_gda_unsupported`
+names what is not; RMARL then uses the autograd reference. Extra actor losses are the caller's
+(:class:`~sb3_rmarl.rmarl.gda.FusedGDA` adds their autograd gradient to this step's actor gradient
+before the clipping).
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ from torch import nn
 
 from sb3_rmarl.common.action_heads import _MASKED_LOGIT
 from sb3_rmarl.common.batched import BatchedLinear, BatchedMLP
+from sb3_rmarl.common.one_hot import decode_one_hot_, decoded_mask
 from sb3_rmarl.maddpg.policies import CriticContext
 
 if TYPE_CHECKING:
@@ -279,6 +282,12 @@ class FusedGDAStep:
         # masks that keep everything (homogeneous teams) are skipped
         self.act_mask = _partial_mask(policy.act_mask[:, None, :])
         self.actor_mask = _partial_mask(policy.actor.input_mask)
+        # the actor's input gradient, as the reference's: zero on padding and on decoded one-hot codes
+        self.input_grad_mask = self.actor_mask
+        self.codes_mask = None
+        if policy.one_hot_groups:
+            self.codes_mask = decoded_mask(policy.one_hot_groups, policy.layout, device)[:, None, :]
+            self.input_grad_mask = self.codes_mask if self.actor_mask is None else self.codes_mask * self.actor_mask
         self.adversary_in_mask = _partial_mask(policy.adversary.input_mask)
         self.adversary_out_mask = _partial_mask(policy.adversary.output_mask)
         # the regulariser: mean over each agent's real action entries and the batch, and its gradient's scale
@@ -362,6 +371,8 @@ class FusedGDAStep:
         else:
             th.mul(direction, self.actor_mask, out=actor_input)
             actor_input.mul_(policy.perturbation_radius).add_(self.observations).mul_(self.actor_mask)
+        if policy.one_hot_groups:
+            decode_one_hot_(actor_input.transpose(0, 1), policy.one_hot_groups)
         raw = self.actor_buffers.forward()
         actions = self._action_head_forward(raw)
         critic = self.critic_buffers
@@ -455,7 +466,7 @@ class FusedGDAStep:
             self._q_backward()
             actor.backward(self.raw_grad_q, actor.deltas, weights=False, input_grad=True)
             # d(sum_i mean Q^i)/d u is d * mask * the actor-input gradient: its sign is the input gradient's
-            gradient_sign = actor.input_grad.sign().transpose(0, 1)
+            gradient_sign = _mask_(actor.input_grad, self.codes_mask).sign().transpose(0, 1)
             direction = (direction - step_size * gradient_sign).clamp_(-1.0, 1.0).mul_(mask)
         return direction
 
@@ -512,7 +523,7 @@ class FusedGDAStep:
             # the Q chain down to the actor's input: rho's gradient (times the masks and d), then P's
             actor.backward(self.raw_grad_q, actor.deltas, weights=False, input_grad=True)
             adversary = self.adversary_buffers
-            direction_grad = _mask_(actor.input_grad, self.actor_mask).mul_(policy.perturbation_radius)
+            direction_grad = _mask_(actor.input_grad, self.input_grad_mask).mul_(policy.perturbation_radius)
             _mask_(direction_grad, self.scale)  # the per-sample scale multiplies the direction
             _mask_(direction_grad, self.noise_pass)  # the noise's clamp
             out_grad = adversary.deltas[-1]

@@ -86,3 +86,11 @@ sisl/waterworld_v4:
   actor_regularization: 0.1
   noise_type: normal
   noise_std: 0.1
+
+# Named option sets (`zoo robustness --victims maddpg:<name>`, `zoo train --algo maddpg --variant <name>`), applied
+# on top of the scenario's block
+variants:
+  # the actors read the env's one-hot codes decoded (sb3_rmarl/common/one_hot.py: the speaker's message stays
+  # intact under any perturbation of radius below 1/2); on an env that declares no codes it trains what maddpg trains
+  decoded:
+    decode_one_hot: true
