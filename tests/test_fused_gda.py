@@ -19,12 +19,12 @@ from sb3_rmarl.rmarl.fused_gda import FusedGDAStep, fused_gda_unsupported
 from sb3_rmarl.rmarl.gda import AutogradGDA, FusedGDA
 from sb3_rmarl.wrappers import make_marl_env
 
-DECODED_MESSAGE = {"listener_0": [[8, 9, 10]]}
+DECODED_CODES = {"speaker_0": [[0, 1, 2]], "listener_0": [[8, 9, 10]]}  # the goal colour, the message
 CONFIGS = {
     "spread, gumbel soft": ("simple_spread_v3", True, {}),
     "speaker-listener (padded), gumbel soft": ("simple_speaker_listener_v4", True, {}),
     "speaker-listener, discrete (straight-through)": ("simple_speaker_listener_v4", False, {}),
-    "speaker-listener, message decoded": ("simple_speaker_listener_v4", True, {"one_hot_inputs": DECODED_MESSAGE}),
+    "speaker-listener, codes decoded": ("simple_speaker_listener_v4", True, {"one_hot_inputs": DECODED_CODES}),
     "spread, deterministic head, tanh": (
         "simple_spread_v3",
         True,
@@ -219,11 +219,11 @@ def test_an_actor_half_step_against_a_snapshot_or_a_fixed_direction_equals_autog
         )
 
 
-@pytest.mark.parametrize("policy_kwargs", [None, {"one_hot_inputs": DECODED_MESSAGE}], ids=["raw", "message decoded"])
+@pytest.mark.parametrize("policy_kwargs", [None, {"one_hot_inputs": DECODED_CODES}], ids=["raw", "codes decoded"])
 def test_the_fused_worst_case_is_the_reference_worst_case(policy_kwargs):
     """The same PGD from the same random start and Gumbel draws: every sign agrees unless a gradient
-    entry sits at rounding level, so the directions are equal (padded team: padding stays 0; a decoded
-    message has no gradient, so its entries stay at their random start in both)."""
+    entry sits at rounding level, so the directions are equal (padded team: padding stays 0; decoded
+    codes have no gradient, so their entries stay at their random start in both)."""
     model = _model(
         "simple_speaker_listener_v4", policy_kwargs=policy_kwargs, opponent={"name": "critic_worst_case", "steps": 3}
     )

@@ -1,6 +1,6 @@
-"""One-hot codes decoded before the actors read them: the speaker's message is intact under every perturbation of
-l_inf radius below 1/2, the code's entries carry no gradient, the other entries are read as before; the env's
-registration declares the codes and the zoo's ``decode_one_hot`` passes them on."""
+"""Codes decoded before the actors read them: the speaker's message is intact under every perturbation of l_inf
+radius below 1/2 and the goal's colour below 1/4, the code's entries carry no gradient, the other entries are read as
+before; the env's registration declares the codes and the zoo's ``decode_one_hot`` passes them on."""
 
 import pytest
 import torch as th
@@ -14,13 +14,15 @@ from sb3_rmarl.zoo.config import load_hyperparams, make_run_env, model_kwargs, s
 SPEAKER = "simple_speaker_listener_v4"
 MESSAGE = [8, 9, 10]  # the listener's observation entries of the speaker's word
 CODES = {"listener_0": [MESSAGE]}
+SPEAKER_CODES = {"speaker_0": [[0, 1, 2]], "listener_0": [MESSAGE]}  # the goal's colour and the message
 
 
 def _observations(batch=256, seed=0):
     """Speaker-listener joint observations with a one-hot message (the speaker's deterministic word)."""
     generator = th.Generator().manual_seed(seed)
     obs = th.zeros(batch, 2, 11)
-    obs[:, 0, :3] = th.rand(batch, 3, generator=generator)
+    goals = th.randint(0, 3, (batch,), generator=generator)
+    obs[:, 0, :3] = 0.15 + 0.5 * th.nn.functional.one_hot(goals, 3).float()  # the goal landmark's colour
     obs[:, 1, :8] = th.randn(batch, 8, generator=generator)
     words = th.randint(0, 3, (batch,), generator=generator)
     obs[:, 1, 8:] = th.nn.functional.one_hot(words, 3).float()
@@ -50,6 +52,21 @@ def test_a_decoding_actor_reads_a_message_moved_inside_half_the_code_distance_as
     flipped = obs.clone()
     flipped[:, 1, 8:] = obs[:, 1, 8:] * (1 - 0.6) + (1 - obs[:, 1, 8:]) * 0.6
     assert not th.equal(model.policy.actor_output(flipped), model.policy.actor_output(obs))
+
+
+def test_a_decoding_speaker_reads_a_colour_moved_inside_a_quarter_as_the_goal():
+    env = make_marl_env(SPEAKER, seed=0)
+    model = MADDPG("MlpPolicy", env, seed=0, policy_kwargs={"one_hot_inputs": SPEAKER_CODES})
+    obs = _observations()
+    generator = th.Generator().manual_seed(2)
+    moved = obs.clone()
+    moved[:, 0, :3] += 0.24 * (2 * th.rand(obs.shape[0], 3, generator=generator) - 1)
+    moved[:, 1, 8:] += 0.49 * (2 * th.rand(obs.shape[0], 3, generator=generator) - 1)
+    assert th.equal(model.policy.actor_output(moved), model.policy.actor_output(obs))
+    # a quarter moves the bright channel down and another up to the same value: the colour no longer names the goal
+    tied = obs.clone()
+    tied[:, 0, :3] = obs[:, 0, :3] + 0.3 * th.where(obs[:, 0, :3] > 0.5, -1.0, 1.0)
+    assert not th.equal(model.policy.actor_output(tied)[:, 0], model.policy.actor_output(obs)[:, 0])
 
 
 def test_the_code_entries_carry_no_gradient_and_the_others_theirs():
@@ -114,7 +131,7 @@ def test_bad_one_hot_inputs_name_the_culprit(value, message):
 
 
 def test_the_registration_declares_the_message_and_refuses_an_unknown_field():
-    assert get_registration(SPEAKER).one_hot_inputs() == CODES
+    assert get_registration(SPEAKER).one_hot_inputs() == SPEAKER_CODES
     assert get_registration("simple_spread_v3").one_hot_inputs() == {}
     with pytest.raises(ValueError, match=r"one_hot_fields of 'my_env' must be names of its observation_fields"):
         register_env(
@@ -126,12 +143,13 @@ def test_the_registration_declares_the_message_and_refuses_an_unknown_field():
 
 
 def test_the_zoo_run_key_gives_the_registrations_codes_and_is_a_no_op_without_codes():
-    for env_id, expected in ((SPEAKER, CODES), ("simple_spread_v3", None)):
+    for env_id, expected in ((SPEAKER, SPEAKER_CODES), ("simple_spread_v3", None)):
         run, kwargs = split_run_keys(load_hyperparams("rmarl", env_id, None, "robust_decoded"))
         built = model_kwargs(run, kwargs, make_run_env(env_id, run, 0), env_id)
         assert built["policy_kwargs"].get("one_hot_inputs") == expected
         assert built["opponent"] == {"name": "critic_worst_case", "steps": 5}  # the robust options beside it
     run, kwargs = split_run_keys(load_hyperparams("maddpg", SPEAKER, None, "decoded"))
-    assert model_kwargs(run, kwargs, make_run_env(SPEAKER, run, 0), SPEAKER)["policy_kwargs"]["one_hot_inputs"] == CODES
+    built = model_kwargs(run, kwargs, make_run_env(SPEAKER, run, 0), SPEAKER)
+    assert built["policy_kwargs"]["one_hot_inputs"] == SPEAKER_CODES
     with pytest.raises(ValueError, match="decode_one_hot must be true or false"):
         model_kwargs({"decode_one_hot": "yes"}, {}, make_run_env(SPEAKER, {}, 0), SPEAKER)

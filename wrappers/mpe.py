@@ -54,13 +54,15 @@ COMPETITIVE_SCENARIOS: frozenset[str] = frozenset(
 )
 _ADVERSARY_ROLES = ("adversary", "leadadversary", "eve")
 
-# Named observation entries, by scenario name: the listener of speaker_listener observes its velocity (2), the
-# three landmarks' relative positions (6) and then the speaker's message (dim_c = 3), in that order
+# Named observation entries, by scenario name: the speaker of speaker_listener observes the goal landmark's colour
+# (3: one channel 0.65, the others 0.15); the listener its velocity (2), the three landmarks' relative positions (6)
+# and then the speaker's message (dim_c = 3), in that order
 OBSERVATION_FIELDS: dict[str, dict[str, dict[str, tuple[int, ...]]]] = {
-    "simple_speaker_listener": {"listener_0": {"message": (8, 9, 10)}},
+    "simple_speaker_listener": {"speaker_0": {"goal_colour": (0, 1, 2)}, "listener_0": {"message": (8, 9, 10)}},
 }
-# the fields that are one-hot codes (the speaker's message: one word of three, exactly one-hot in deterministic play)
-ONE_HOT_FIELDS: dict[str, tuple[str, ...]] = {"simple_speaker_listener": ("message",)}
+# the fields that are codes read by their largest entry: the message (one word of three, exactly one-hot in
+# deterministic play) and the goal's colour (its bright channel names the landmark)
+ONE_HOT_FIELDS: dict[str, tuple[str, ...]] = {"simple_speaker_listener": ("goal_colour", "message")}
 
 
 def scenario_name(env_id: str) -> str:

@@ -96,7 +96,8 @@ class EnvRegistration:
     :param observation_fields: named entries of agents' observations, agent -> field -> entry indices (e.g.
         speaker_listener's ``{"listener_0": {"message": (8, 9, 10)}}``), for diagnostics that ablate a field (the
         robustness grid's message-use table).
-    :param one_hot_fields: the names of the fields that are one-hot codes (speaker_listener's ``("message",)``):
+    :param one_hot_fields: the names of the fields that are codes read by their largest entry (speaker_listener's
+        ``("goal_colour", "message")``):
         :meth:`one_hot_inputs` gives them to the policies, whose actors can decode them (``policy_kwargs=
         {"one_hot_inputs": ...}``, :mod:`sb3_rmarl.common.one_hot`).
     """
@@ -114,7 +115,7 @@ class EnvRegistration:
     one_hot_fields: tuple[str, ...] = ()
 
     def one_hot_inputs(self) -> dict[str, list[list[int]]]:
-        """Agent -> the entry indices of each of its one-hot codes (``policy_kwargs={"one_hot_inputs": ...}``);
+        """Agent -> the entry indices of each of its codes (``policy_kwargs={"one_hot_inputs": ...}``);
         empty where the env declares none."""
         codes: dict[str, list[list[int]]] = {}
         for field in self.one_hot_fields:

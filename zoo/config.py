@@ -37,7 +37,7 @@ PAPER_BUDGET_STEPS = 250_000
 # rl-baselines3-zoo's exploration noise keys, which become the algorithm's ``action_noise``
 NOISE_KEYS = {"noise_type", "noise_std"}
 NOISE_TYPES = {"normal": NormalActionNoise, "ornstein-uhlenbeck": OrnsteinUhlenbeckActionNoise}
-# ``decode_one_hot: true``: the actors read the one-hot codes the env's registration declares decoded
+# ``decode_one_hot: true``: the actors read the codes the env's registration declares decoded
 # (``policy_kwargs.one_hot_inputs``, sb3_rmarl.common.one_hot); a no-op on an env that declares none
 RUN_KEYS = {"n_timesteps", "n_envs", "env_kwargs", "continuous_actions", "batched_env", "decode_one_hot"} | NOISE_KEYS
 # the id prefixes of envs that an optional extra registers: their blocks are kept where the extra is missing
@@ -129,7 +129,7 @@ def action_noise(run: dict[str, Any], action_space: spaces.Space, env_id: str) -
 
 def model_kwargs(run: dict[str, Any], kwargs: dict[str, Any], env: Any, env_id: str) -> dict[str, Any]:
     """The constructor arguments of a run: ``kwargs``, with the ``action_noise`` of its noise keys for ``env`` and the
-    one-hot codes ``decode_one_hot`` asks the actors to decode."""
+    codes ``decode_one_hot`` asks the actors to decode."""
     noise = action_noise(run, env.action_space, env_id)
     kwargs = kwargs if noise is None else {**kwargs, "action_noise": noise}
     decode = run.get("decode_one_hot", False)

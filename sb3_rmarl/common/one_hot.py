@@ -1,12 +1,13 @@
-"""Observation entries that are one-hot codes, decoded before an actor reads them.
+"""Observation entries that are codes read by their largest entry, decoded before an actor reads them.
 
-A one-hot code (speaker_listener's message: the speaker's choice among three words) differs from every other
-code word by 1 in two entries, so inside an l_inf ball of radius below 1/2 the argmax of the perturbed entries is
-still the sent word: an actor that reads the argmax (as a one-hot vector) instead of the raw entries reads the
-code unperturbed whatever the attack, at no cost on clean codes. This is input discretisation (feature squeezing,
-Xu et al., NDSS 2018) at the resolution of the code. It is no defence at radius 1/2 and above, where a perturbed
-code can tie with or pass another word; its entries carry no gradient, so attacks and the actor's training
-ignore them.
+A code names one choice among k by its largest entry: speaker_listener's message is one-hot (the speaker's word
+among three), the speaker's goal colour has one bright channel (0.65, the others 0.15) naming the landmark. An actor
+that reads the one-hot vector of the code's argmax instead of its raw entries reads the choice unperturbed under
+every l_inf perturbation smaller than half the code's margin (largest entry minus the second): radius below 1/2
+for a one-hot word, below 1/4 for the colours, at no cost on clean codes. This is input discretisation (feature
+squeezing, Xu et al., NDSS 2018) at the resolution of the code; at half the margin and above a perturbed code can
+tie with or pass another choice and decoding defends nothing. The decoded entries carry no gradient, so gradient
+attacks and the actor's training ignore them.
 
 Which entries form codes is env knowledge: registrations declare it
 (:meth:`~sb3_rmarl.wrappers.EnvRegistration.one_hot_inputs`); the policies take the result as

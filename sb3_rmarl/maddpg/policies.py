@@ -73,10 +73,10 @@ class MADDPGPolicy(BasePolicy):
         tanh squashed to the bounds, explored with ``action_noise``), or ``"auto"`` (default: the Gumbel-Softmax
         head for discrete actions and for Box actions in ``[0, 1]``, the deterministic head for other Box bounds).
     :param optimizer_kwargs: extra keyword arguments of Adam (besides the learning rate).
-    :param one_hot_inputs: observation entries that are one-hot codes, agent -> list of each code's entry indices
-        (an env registration's :meth:`~sb3_rmarl.wrappers.EnvRegistration.one_hot_inputs`): the actors read each
-        code as the one-hot vector of its argmax, which no perturbation of l_inf radius below 1/2 changes
-        (:mod:`sb3_rmarl.common.one_hot`). Default: none; the critics always read the raw observation.
+    :param one_hot_inputs: observation entries that are codes read by their largest entry, agent -> list of each
+        code's entry indices (an env registration's :meth:`~sb3_rmarl.wrappers.EnvRegistration.one_hot_inputs`):
+        the actors read each code as the one-hot vector of its argmax, which no perturbation smaller than half the
+        code's margin changes (:mod:`sb3_rmarl.common.one_hot`). Default: none; the critics read the raw observation.
     """
 
     def __init__(

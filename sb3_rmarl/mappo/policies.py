@@ -129,7 +129,8 @@ class MAPPOPolicy(BasePolicy):
     :param ortho_init: orthogonal initialisation (see :func:`_orthogonal_init`); else ``nn.Linear``'s.
     :param log_std_init: initial log-std of the Gaussian, in the [-1, 1] action scale.
     :param optimizer_kwargs: extra keyword arguments of Adam (default ``eps=1e-5``, as SB3's PPO).
-    :param one_hot_inputs: observation entries that are one-hot codes, which the actors read decoded (as
+    :param one_hot_inputs: observation entries that are codes read by their largest entry, which the actors read
+        decoded (as
         :class:`~sb3_rmarl.maddpg.MADDPGPolicy`'s; the value networks read the raw observation).
     """
 

@@ -29,7 +29,7 @@ them; an actor half-step against another adversary module (``opponent``: a snaps
 fixed direction (``fixed_direction``: the per-sample worst case).
 
 Supported: ReLU or tanh actors and critics, the ``gumbel_softmax`` (soft or straight-through hard)
-and ``deterministic`` heads, actors that decode one-hot codes of their input (``one_hot_inputs``: decoded
+and ``deterministic`` heads, actors that decode codes of their input (``one_hot_inputs``: decoded
 in the forward, no input gradient on the code's entries, as autograd's). :func:`fused_gda_unsupported`
 names what is not; RMARL then uses the autograd reference. Extra actor losses are the caller's
 (:class:`~sb3_rmarl.rmarl.gda.FusedGDA` adds their autograd gradient to this step's actor gradient
@@ -282,7 +282,7 @@ class FusedGDAStep:
         # masks that keep everything (homogeneous teams) are skipped
         self.act_mask = _partial_mask(policy.act_mask[:, None, :])
         self.actor_mask = _partial_mask(policy.actor.input_mask)
-        # the actor's input gradient, as the reference's: zero on padding and on decoded one-hot codes
+        # the actor's input gradient, as the reference's: zero on padding and on decoded codes
         self.input_grad_mask = self.actor_mask
         self.codes_mask = None
         if policy.one_hot_groups:

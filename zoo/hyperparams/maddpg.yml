@@ -90,7 +90,8 @@ sisl/waterworld_v4:
 # Named option sets (`zoo robustness --victims maddpg:<name>`, `zoo train --algo maddpg --variant <name>`), applied
 # on top of the scenario's block
 variants:
-  # the actors read the env's one-hot codes decoded (sb3_rmarl/common/one_hot.py: the speaker's message stays
-  # intact under any perturbation of radius below 1/2); on an env that declares no codes it trains what maddpg trains
+  # the actors read the env's codes decoded (sb3_rmarl/common/one_hot.py: the speaker's message stays intact under
+  # any perturbation of radius below 1/2, the goal's colour below 1/4); on an env that declares no codes it trains
+  # what maddpg trains
   decoded:
     decode_one_hot: true

@@ -148,9 +148,9 @@ variants:
     critic_data: {name: clean}
   # The recommended robust configuration (sb3_rmarl.rmarl.RECOMMENDED_OPTIONS; the robustness pages of docs/results/)
   robust: *robust
-  # robust, with the actors reading the env's one-hot codes decoded (sb3_rmarl/common/one_hot.py: the speaker's
-  # message stays intact under any perturbation of radius below 1/2); on an env that declares no codes it trains
-  # what robust trains
+  # robust, with the actors reading the env's codes decoded (sb3_rmarl/common/one_hot.py: the speaker's message
+  # stays intact under any perturbation of radius below 1/2, the goal's colour below 1/4); on an env that declares
+  # no codes it trains what robust trains
   robust_decoded:
     <<: *robust
     decode_one_hot: true
