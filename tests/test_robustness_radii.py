@@ -145,14 +145,22 @@ def test_a_grid_json_from_before_radii_loads_as_radius_1(tmp_path):
 
 def test_identical_variants_share_their_runs():
     settings = MatrixSettings(output="o", seeds=[0, 1])
-    aliases = run_victims(["maddpg", "rmarl", "rmarl:robust", "rmarl:sa_maddpg", "rmarl:smooth"], settings)
+    victims = ["maddpg", "rmarl", "rmarl:robust", "rmarl:sa_maddpg", "rmarl:smooth", "rmarl:robust_decoded"]
+    aliases = run_victims(victims, settings, [SPREAD])
     assert aliases == {
         "maddpg": "maddpg",
         "rmarl": "rmarl",
         "rmarl:robust": "rmarl:worst_case_clean_critic",
         "rmarl:sa_maddpg": "rmarl:smooth_clean",
         "rmarl:smooth": "rmarl:smooth",
+        # simple_spread declares no codes: decoding them trains what rmarl:robust trains
+        "rmarl:robust_decoded": "rmarl:worst_case_clean_critic",
     }
+    # the speaker's codes make the decoded variant another training, there and in any grid that holds it
+    for env_ids in (["simple_speaker_listener_v4"], [SPREAD, "simple_speaker_listener_v4"]):
+        decoded = run_victims(["rmarl:robust_decoded", "maddpg:decoded"], settings, env_ids)
+        assert decoded == {"rmarl:robust_decoded": "rmarl:robust_decoded", "maddpg:decoded": "maddpg:decoded"}
+    assert run_victims(["maddpg:decoded"], settings, [SPREAD]) == {"maddpg:decoded": "maddpg"}
 
 
 def test_the_committed_d_1_results_read_as_done_in_a_swept_grid():
@@ -162,7 +170,7 @@ def test_the_committed_d_1_results_read_as_done_in_a_swept_grid():
     committed.)"""
     output = ROOT / "results" / "robustness" / "simple_spread"
     victims = ["maddpg", "m3ddpg", "rmarl", "rmarl:robust", "rmarl:sa_maddpg"]
-    aliases = run_victims(victims, MatrixSettings(output=str(output), seeds=[0, 1, 2]))
+    aliases = run_victims(victims, MatrixSettings(output=str(output), seeds=[0, 1, 2]), [SPREAD])
     jobs = plan_matrix([SPREAD], list(aliases.values()), [0, 1, 2], radii=[0.1, 0.25, 0.5, 1.0])
     tests = _jobs("test", jobs)
     base = {job for job in tests if job.radius == 1.0 and job.attack.split(":")[0] in BASE_ATTACKS}

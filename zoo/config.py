@@ -140,6 +140,14 @@ def model_kwargs(run: dict[str, Any], kwargs: dict[str, Any], env: Any, env_id: 
     return kwargs
 
 
+def options_on(options: dict[str, Any], env_id: str) -> dict[str, Any]:
+    """A variant's options as they act on ``env_id``: without ``decode_one_hot`` where the env declares no codes
+    (:func:`model_kwargs` then passes nothing), so that two variants that train the same model compare equal."""
+    if options.get("decode_one_hot") and not get_registration(env_id).one_hot_inputs():
+        return {key: value for key, value in options.items() if key != "decode_one_hot"}
+    return options
+
+
 _FLOAT = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+$")
 
 

@@ -82,6 +82,7 @@ from sb3_rmarl.zoo.config import (
     check_env_id,
     constructor_arguments,
     load_hyperparams,
+    options_on,
     read_yaml,
 )
 from sb3_rmarl.zoo.driver import train_run
@@ -530,18 +531,30 @@ def plan_matrix(
     return list(dict.fromkeys(trains + attackers + tests))  # a radius-free victim's one clean test, once
 
 
-def run_victims(victims: list[str], settings: MatrixSettings) -> dict[str, str]:
+def run_victims(victims: list[str], settings: MatrixSettings, env_ids: list[str]) -> dict[str, str]:
     """Each victim -> the victim whose runs it uses: itself, or for a variant whose options are exactly an
-    earlier variant's of the same YAML (``robust: *robust``), the first of them (one training, not two)."""
+    earlier variant's of the same YAML (``robust: *robust``), the first of them (one training, not two), and for
+    one whose options change nothing, the algorithm itself.
+
+    :param env_ids: the grid's scenarios: options are compared as they act on each of them
+        (:func:`~sb3_rmarl.zoo.config.options_on`; ``decode_one_hot`` on an env without codes trains what the
+        variant without it trains), and two variants share runs only where they train the same on all of them.
+    """
     aliases = {}
     for victim in victims:
         algo, _, variant = victim.partition(":")
         aliases[victim] = victim
         if variant:
             variants = read_yaml(settings.yaml_path(algo)).get(VARIANTS_SECTION) or {}
-            same = [name for name, options in variants.items() if options == variants.get(variant)]
-            if same:
-                aliases[victim] = f"{algo}:{same[0]}"
+            if variant not in variants:
+                continue  # the zoo names the unknown variant when it is trained
+            candidates = {"": {}, **variants}  # the algorithm's own options first: a variant may train just them
+            same = [
+                name
+                for name, options in candidates.items()
+                if all(options_on(options, env) == options_on(variants[variant], env) for env in env_ids)
+            ]
+            aliases[victim] = f"{algo}:{same[0]}" if same[0] else algo
     return aliases
 
 
@@ -1534,7 +1547,7 @@ def robustness(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     per_result = {key: value for key, value in asdict(settings).items() if key not in chooses_jobs}
     older = {"test_envs": grid.TEST_ENVS_OF_OLDER_GRIDS, "attacker_envs": ATTACKER_ENVS_OF_OLDER_GRIDS}
     grid.check_settings_file(output, per_result, absent=older)
-    aliases = run_victims(victims, settings)
+    aliases = run_victims(victims, settings, env_ids)
     jobs = plan_matrix(
         env_ids, list(dict.fromkeys(aliases.values())), settings.seeds, settings.test_actions, settings.radii
     )
