@@ -79,6 +79,26 @@ def test_the_code_entries_carry_no_gradient_and_the_others_theirs():
     assert th.equal(decoded(obs, []), obs)  # no codes: the observation itself
 
 
+@pytest.mark.parametrize("entries", [[8, 9, 10], [10, 8, 9], [2, 5, 9]])
+def test_a_code_decodes_to_the_one_hot_of_its_argmax_wherever_its_entries_lie(entries):
+    """Consecutive entries are decoded on their view, others by indexing: both give the one-hot vector of the
+    argmax (ties: the first entry listed), in the order the entries are listed, and no gradient to the code."""
+    groups = [(1, entries)]
+    obs = th.randn(64, 2, 11, generator=th.Generator().manual_seed(3))
+    obs[:4, 1, entries] = th.tensor([[0.5, 0.5, 0.1], [0.2, 0.7, 0.7], [0.3, 0.3, 0.3], [0.0, 0.9, 0.9]])
+    expected = obs.clone()
+    expected[:, 1, entries] = th.nn.functional.one_hot(obs[:, 1, entries].argmax(dim=-1), 3).float()
+    assert expected[:4, 1, entries].tolist() == [[1, 0, 0], [0, 1, 0], [1, 0, 0], [0, 1, 0]]  # ties: the first
+    leaf = obs.clone().requires_grad_(True)
+    result = decoded(leaf, groups)
+    assert th.equal(result, expected) and th.equal(leaf, obs)  # a copy: the input is left as it was
+    (result * th.arange(11.0)).sum().backward()
+    kept = th.arange(11.0)
+    assert th.equal(leaf.grad[:, 0], kept.expand(64, 11))
+    kept[entries] = 0.0
+    assert th.equal(leaf.grad[:, 1], kept.expand(64, 11))
+
+
 def test_decoding_holds_against_the_attacks_at_radius_below_one_half():
     """What the search and PGD attacks on the listener do to its message inside d < 1/2 leaves the decoding
     victim's outputs as they are, while the same attack moves the raw victim's."""

@@ -71,8 +71,15 @@ def decode_one_hot_(obs: th.Tensor, groups: list[tuple[int, list[int]]]) -> th.T
     """Replace each code's entries of ``obs`` ``[..., n_agents, obs_dim]`` by the one-hot vector of their argmax,
     in place (ties: the first entry); returns ``obs``."""
     for agent, entries in groups:
+        first, size = entries[0], len(entries)
+        if entries == list(range(first, first + size)):
+            # consecutive entries are a view: decoded where they lie, without the gather and scatter of indexing
+            code = obs[..., agent, first : first + size]
+            index = code.argmax(dim=-1, keepdim=True)
+            code.zero_().scatter_(-1, index, 1.0)
+            continue
         code = obs[..., agent, entries]
-        obs[..., agent, entries] = th.nn.functional.one_hot(code.argmax(dim=-1), len(entries)).to(obs.dtype)
+        obs[..., agent, entries] = th.nn.functional.one_hot(code.argmax(dim=-1), size).to(obs.dtype)
     return obs
 
 
