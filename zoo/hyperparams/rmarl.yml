@@ -154,6 +154,16 @@ variants:
   robust_decoded:
     <<: *robust
     decode_one_hot: true
+  # robust_decoded at a tenth of Table I's learning rate (actors, critics and adversaries). On speaker_listener
+  # every robust speaker's actor ends with a hidden layer that is constant over the goals (ReLU units that never
+  # fire; with tanh, saturated ones): one word for every goal, and no gradient left to learn another
+  # (docs/results/speaker_words_frontier_simple_speaker_listener.md). The likely cause: with 20 actor steps per
+  # update, Adam's steps on a speaker gradient that is noise until the listener reads the message move its weights
+  # 20 times as often as MADDPG's one step does; smaller steps keep its layers alive
+  robust_decoded_low_lr:
+    <<: *robust
+    decode_one_hot: true
+    learning_rate: 0.001
 
 # waterworld (PettingZoo 1.25 only; thrusts in [-1, 1]): the settings of benchmarks/learning_signal.py
 sisl/waterworld_v4:
