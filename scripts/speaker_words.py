@@ -63,9 +63,8 @@ def hidden_outputs(actor: th.nn.Module, obs: th.Tensor) -> list[th.Tensor]:
     return outputs
 
 
-def speaker_words(run: Path, env_id: str, agent: int, values: np.ndarray) -> dict:
-    summary = json.loads((run / "train.json").read_text())
-    job = summary["job"]
+def speaker_words(run: Path, agent: int, values: np.ndarray) -> dict:
+    job = json.loads((run / "train.json").read_text())["job"]
     model = algorithm_class(job["victim"].split(":")[0]).load(run / "model.zip", device="cpu")
     layout = model.policy.layout
     obs = th.zeros(len(values), layout.n_agents, layout.max_obs_dim)
@@ -107,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
             runs = {}
             for run in sorted(env_dir.iterdir()):
                 if (run / "train.json").is_file() and (run / "model.zip").is_file():
-                    runs[run.name] = speaker_words(run, env_id, agent, values)
+                    runs[run.name] = speaker_words(run, agent, values)
             result[f"{env_id}/{layout.names[agent]}"] = {"observations": values.tolist(), "runs": runs}
     path = grid / "speaker_words.json"
     path.write_text(json.dumps(result, indent=1) + "\n")
