@@ -23,12 +23,19 @@ The training radius rule. A victim whose training reads the radius (its algorith
 the threat radius: ``perturbation_radius = d * r``, ``r`` the radius its YAML gives for the paper's d = 1
 (RMARL's 1.0, so ``perturbation_radius = d``; a variant's own radius scaled by d, e.g.
 ``worst_case_half_radius``: ``0.5 * d``). Every radius-dependent part of its training (the adversary, the
-per-sample worst case, the smoothness term) works in that ball. A radius-free victim (MADDPG, M3DDPG, any
-algorithm without ``perturbation_radius``) is trained once and attacked at every radius, and its clean test,
-the same at every radius, is run once. Job names and files at d = 1 are those of the grids made before radii
-existed (``maddpg_s0``, ``tests/<env>/maddpg_s0@learned.json``), so their finished jobs count; at another
-radius the name of everything that depends on it carries a radius tag (``rmarl_d0.5_s0``,
-``maddpg_d0.5_s0@pgd-critic``; MADDPG's attackers at d = 0.5 in ``runs/<env>/maddpg_d0.5_s0/``).
+per-sample worst case, the smoothness term) works in that ball. A variant whose hyperparameters differ from an
+earlier variant's of its YAML (or from the algorithm's own) only by that radius trains nothing of its own: by the
+rule, its training at d is that one's at ``(r / r') * d`` (``rmarl:robust_half_radius`` at d = 0.5 is
+``rmarl:robust``'s d = 0.25 training), so training at a fraction of the threat radius is judged at the cost of
+its attackers and tests, which are its own, at d (its clean test and probe are the training's). A grid folder
+that trained such a variant on its own before trainings were shared keeps those runs.
+
+A radius-free victim (MADDPG, M3DDPG, any algorithm without ``perturbation_radius``) is trained once and
+attacked at every radius, and its clean test, the same at every radius, is run once. Job names and files at d =
+1 are those of the grids made before radii existed (``maddpg_s0``, ``tests/<env>/maddpg_s0@learned.json``), so
+their finished jobs count; at another radius the name of everything that depends on it carries a radius tag
+(``rmarl_d0.5_s0``, ``maddpg_d0.5_s0@pgd-critic``; MADDPG's attackers at d = 0.5 in
+``runs/<env>/maddpg_d0.5_s0/``).
 
 A victim is an algorithm, or ``algo:variant`` for a named option set of its YAML's ``variants`` section
 (e.g. ``rmarl:alternating``). Victims train clean (RMARL with its own adversary). Variants with exactly the
@@ -61,7 +68,7 @@ import json
 import math
 import shutil
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from functools import cache
 from pathlib import Path
 from typing import Any
@@ -237,7 +244,8 @@ class MatrixJob:
 
     ``radius``: a test's or an attacker's attack radius d; a training's radius key (:func:`training_radius`).
     ``actions``: a test's victim actions, one of :data:`TEST_ACTIONS`; for an attacker, how the victim acts
-    while it trains.
+    while it trains. ``trained_as`` and ``training_scale``: an attacker's or a test's victim whose training is
+    another victim's (:func:`shared_trainings`): that victim's training at ``training_scale`` times the radius.
     """
 
     kind: str  # "train", "attacker" or "test"
@@ -247,6 +255,8 @@ class MatrixJob:
     attack: str = ""
     actions: str = "deterministic"
     radius: float = PAPER_RADIUS
+    trained_as: str = ""
+    training_scale: float = 1.0
 
     @property
     def cell_name(self) -> str:
@@ -256,7 +266,9 @@ class MatrixJob:
     @property
     def trained(self) -> MatrixJob:
         """The training whose model this job attacks (a training: itself)."""
-        return MatrixJob("train", self.env_id, self.victim, self.seed, radius=training_radius(self.victim, self.radius))
+        victim = self.trained_as or self.victim
+        radius = training_radius(victim, self.radius * self.training_scale)
+        return MatrixJob("train", self.env_id, victim, self.seed, radius=radius)
 
     @property
     def test_name(self) -> str:
@@ -295,8 +307,7 @@ class MatrixJob:
             return (self.trained,)
         if attack != "chi-transfer":
             actions = "sampled" if attack == "learned-sampled" else "deterministic"
-            attacker = MatrixJob("attacker", self.env_id, self.victim, self.seed, actions=actions, radius=self.radius)
-            return (self.trained, attacker)
+            return (self.trained, replace(self, kind="attacker", attack="", actions=actions))
         source = MatrixJob("test", self.env_id, REFERENCE_RMARL, self.transfer_from, radius=self.radius)
         return (self.trained, source.trained)
 
@@ -313,13 +324,15 @@ class MatrixJob:
         return self._test(settings)
 
     def hyperparams(self, settings: MatrixSettings) -> dict[str, Any]:
-        """What the victim's training uses: its YAML block, its variant, the grid's budget and, trained at
-        another radius than d = 1, its YAML radius scaled by that radius (the module doc's rule)."""
-        algo, _, variant = self.victim.partition(":")
+        """What the victim's training uses (that of the training it shares, if it shares one): its YAML block,
+        its variant, the grid's budget and, trained at another radius than d = 1, its YAML radius scaled by that
+        radius (the module doc's rule)."""
+        trained = self.trained
+        algo, _, variant = trained.victim.partition(":")
         hyperparams = load_hyperparams(algo, self.env_id, settings.yaml_path(algo), variant or None)
         if settings.budget != "zoo":
             hyperparams["n_timesteps"] = PAPER_BUDGET_STEPS if settings.budget == "paper" else int(settings.budget)
-        radius = self.trained.radius
+        radius = trained.radius
         if radius != PAPER_RADIUS:  # at d = 1 the hyperparameters stay exactly the YAML's
             own = hyperparams.get("perturbation_radius", _default_radius(algo))
             hyperparams["perturbation_radius"] = float(own) * radius
@@ -468,11 +481,42 @@ def _default_radius(algo: str) -> float:
     return float(inspect.signature(algorithm_class(algo)).parameters["perturbation_radius"].default)
 
 
-def victim_test(env_id: str, victim: str, seed: int, attack: str, actions: str, radius: float) -> MatrixJob:
+def victim_test(
+    env_id: str,
+    victim: str,
+    seed: int,
+    attack: str,
+    actions: str,
+    radius: float,
+    trainings: dict[str, tuple[str, float]] | None = None,
+) -> MatrixJob:
     """The test of ``victim`` under ``attack`` at ``radius``: the clean test and the probes belong to the training
-    (one of each for a radius-free victim at every radius), every attack to its radius."""
-    at = training_radius(victim, radius) if attack in ("clean", *PROBES) else radius
-    return MatrixJob("test", env_id, victim, seed, attack, actions, at)
+    (one of each for a radius-free victim at every radius, and one for the victims that share a training), every
+    attack to its radius.
+
+    :param trainings: victim -> the training it shares (:func:`shared_trainings`).
+    """
+    job = victim_job("test", env_id, victim, seed, trainings, attack, actions, radius)
+    if attack not in ("clean", *PROBES):
+        return job
+    trained = job.trained
+    return MatrixJob("test", env_id, trained.victim, seed, attack, actions, trained.radius)
+
+
+def victim_job(
+    kind: str,
+    env_id: str,
+    victim: str,
+    seed: int,
+    trainings: dict[str, tuple[str, float]] | None = None,
+    attack: str = "",
+    actions: str = "deterministic",
+    radius: float = PAPER_RADIUS,
+) -> MatrixJob:
+    """An attacker or a test of ``victim``, attacking the training it shares where :func:`shared_trainings` says
+    it shares one."""
+    trained_as, scale = (trainings or {}).get(victim, ("", 1.0))
+    return MatrixJob(kind, env_id, victim, seed, attack, actions, radius, trained_as, scale)
 
 
 def check_radii(radii: list[float] | tuple[float, ...]) -> list[float]:
@@ -491,11 +535,13 @@ def plan_matrix(
     seeds: list[int],
     test_actions: tuple[str, ...] = ("deterministic",),
     radii: list[float] | tuple[float, ...] = (PAPER_RADIUS,),
+    trainings: dict[str, tuple[str, float]] | None = None,
 ) -> list[MatrixJob]:
     """Trainings first (the reference RMARL too: its chi* is the transfer attack; a victim trained per radius
-    once per radius), then attackers (every victim, seed and radius; fitted to the sampled victim too where
-    the grid tests sampled actions), then tests (every attack at every radius, in each of ``test_actions``, and
-    the env's probes)."""
+    once per radius; one that shares another's training (``trainings``, :func:`shared_trainings`) has none of
+    its own), then attackers (every victim, seed and radius; fitted to the sampled victim too where the grid
+    tests sampled actions), then tests (every attack at every radius, in each of ``test_actions``, and the
+    env's probes)."""
     if len(seeds) < 2:
         raise ValueError("robustness needs at least 2 --seeds: the transfer attack uses another seed's chi*")
     unknown = [actions for actions in test_actions if actions not in TEST_ACTIONS]
@@ -504,15 +550,15 @@ def plan_matrix(
     radii = check_radii(radii)
     trained_victims = list(dict.fromkeys([REFERENCE_RMARL, *victims]))
     trains = [
-        MatrixJob("train", env, victim, seed, radius=radius)
+        victim_job("attacker", env, victim, seed, trainings, radius=radius).trained
         for env in env_ids
         for victim in trained_victims
-        for radius in dict.fromkeys(training_radius(victim, radius) for radius in radii)
+        for radius in radii
         for seed in seeds
     ]
     attacker_modes = ["deterministic", *(["sampled"] if "sampled" in test_actions else [])]
     attackers = [
-        MatrixJob("attacker", env, victim, seed, actions=actions, radius=radius)
+        victim_job("attacker", env, victim, seed, trainings, actions=actions, radius=radius)
         for env in env_ids
         for victim in victims
         for radius in radii
@@ -527,7 +573,7 @@ def plan_matrix(
                     for seed in seeds:
                         for attack in (*victim_attacks(victim, actions), *env_probes(env)):
                             name = transfer_attack(seeds, seed) if attack == "chi-transfer" else attack
-                            tests.append(victim_test(env, victim, seed, name, actions, radius))
+                            tests.append(victim_test(env, victim, seed, name, actions, radius, trainings))
     return list(dict.fromkeys(trains + attackers + tests))  # a radius-free victim's one clean test, once
 
 
@@ -558,6 +604,60 @@ def run_victims(victims: list[str], settings: MatrixSettings, env_ids: list[str]
     return aliases
 
 
+def shared_trainings(victims: list[str], settings: MatrixSettings, env_ids: list[str]) -> dict[str, tuple[str, float]]:
+    """Victim -> (victim, scale) for each variant whose hyperparameters differ from an earlier variant's of the
+    same YAML (or from the algorithm's own) only by ``perturbation_radius``: under the training radius rule,
+    its training at d IS that one's at ``scale * d`` (``scale``: the ratio of their YAML radii), so it trains
+    nothing of its own; its attackers and tests stay its own, at d.
+
+    ``rmarl:robust_half_radius`` at d = 0.5 attacks the training of ``rmarl:robust`` at d = 0.25: what a user
+    who trains at half the threat radius gets, at no training of its own where the grid has that radius.
+
+    :param victims: the grid's victims after :func:`run_victims` (no two with the same options).
+    :param env_ids: hyperparameters are compared on each of them (:func:`~sb3_rmarl.zoo.config.options_on`);
+        a training is shared only where it is the same on all of them, at one scale.
+    """
+    trainings = {}
+    for victim in victims:
+        algo, _, variant = victim.partition(":")
+        if not variant or not reads_radius(algo):
+            continue
+        variants = read_yaml(settings.yaml_path(algo)).get(VARIANTS_SECTION) or {}
+        if variant not in variants:
+            continue  # the zoo names the unknown variant when it is trained
+        for candidate in ("", *variants):
+            if candidate == variant:
+                break
+            scales = {_radius_scale(algo, variant, candidate, env_id, settings) for env_id in env_ids}
+            if len(scales) == 1 and None not in scales:
+                trainings[victim] = (f"{algo}:{candidate}" if candidate else algo, scales.pop())
+                break
+    return trainings
+
+
+def trained_alone(output: Path, victim: str, env_ids: list[str], settings: MatrixSettings) -> bool:
+    """Whether ``output`` holds a finished training of ``victim`` under its own name, at any of the grid's
+    scenarios, seeds and radii."""
+    return any(
+        grid.is_done(MatrixJob("train", env_id, victim, seed, radius=training_radius(victim, radius)), output)
+        for env_id in env_ids
+        for seed in settings.seeds
+        for radius in settings.radii
+    )
+
+
+def _radius_scale(algo: str, variant: str, candidate: str, env_id: str, settings: MatrixSettings) -> float | None:
+    """Where ``variant`` trains on ``env_id`` what ``candidate`` ("": the algorithm's own options) trains, but for
+    its YAML radius: the ratio of the two radii; otherwise ``None``."""
+    own, other = (
+        dict(options_on(load_hyperparams(algo, env_id, settings.yaml_path(algo), name or None), env_id))
+        for name in (variant, candidate)
+    )
+    default = _default_radius(algo)
+    radius, other_radius = (float(options.pop("perturbation_radius", default)) for options in (own, other))
+    return radius / other_radius if own == other else None
+
+
 # ---------------------------------------------------------------------------------------------
 # The report
 
@@ -570,6 +670,7 @@ def collect_matrix(
     actions: str = "deterministic",
     radius: float = PAPER_RADIUS,
     aliases: dict[str, str] | None = None,
+    trainings: dict[str, tuple[str, float]] | None = None,
 ) -> dict[str, Any]:
     """Per scenario and victim, for the tests in ``actions`` at ``radius``: each attack's mean and 95% CI over
     seeds (mpe2 and paper scale), the worst case over the unseen attacks and over the base attacks, how much
@@ -579,6 +680,7 @@ def collect_matrix(
     (attack -> seeds finished), and what needs them (a worst case, a verdict) is left out.
 
     :param aliases: victim -> the victim whose runs it uses (:func:`run_victims`); default: its own.
+    :param trainings: victim -> the training it shares (:func:`shared_trainings`).
     """
     aliases = aliases or {}
     summary: dict[str, Any] = {}
@@ -594,7 +696,8 @@ def collect_matrix(
                 tests = []
                 for seed in seeds:
                     name = transfer_attack(seeds, seed) if attack == "chi-transfer" else attack
-                    result = grid.read_result(victim_test(env_id, run_victim, seed, name, actions, radius), output)
+                    test = victim_test(env_id, run_victim, seed, name, actions, radius, trainings)
+                    result = grid.read_result(test, output)
                     if result is not None:
                         tests.append(result)
                 if len(tests) < len(seeds):
@@ -612,7 +715,8 @@ def collect_matrix(
             if waiting:
                 row["waiting"] = waiting
             _worst_cases(row, attacks)
-            message = _message_use(output, env_id, run_victim, seeds, actions, radius, row)
+            probe = victim_test(env_id, run_victim, 0, "message-zeroed", actions, radius, trainings)
+            message = _message_use(output, env_id, probe, seeds, row)
             if message is not None:
                 row["message_use"] = message
             rows[victim] = row
@@ -641,16 +745,15 @@ def collect_matrix(
 
 
 def _message_use(
-    output: Path, env_id: str, victim: str, seeds: list[int], actions: str, radius: float, row: dict[str, Any]
+    output: Path, env_id: str, probe: MatrixJob, seeds: list[int], row: dict[str, Any]
 ) -> dict[str, Any] | None:
-    """Where the env has a message: the victim's reward with the message zeroed, the message's value (clean minus
-    zeroed, paired over seeds) and what the worst unseen attack leaves of it (worst unseen minus zeroed); ``uses``
-    and ``kept_under_attack``: that difference's 95% interval lies above zero."""
+    """Where the env has a message: the victim's reward with the message zeroed (``probe``'s test, at each of
+    ``seeds``), the message's value (clean minus zeroed, paired over seeds) and what the worst unseen attack
+    leaves of it (worst unseen minus zeroed); ``uses`` and ``kept_under_attack``: that difference's 95% interval
+    lies above zero."""
     if "message-zeroed" not in env_probes(env_id):
         return None
-    tests = [
-        grid.read_result(victim_test(env_id, victim, seed, "message-zeroed", actions, radius), output) for seed in seeds
-    ]
+    tests = [grid.read_result(replace(probe, seed=seed), output) for seed in seeds]
     clean = row["cells"].get("clean")
     if clean is None or any(test is None for test in tests):
         return {"waiting": True}
@@ -708,12 +811,17 @@ def _worst_cases(row: dict[str, Any], attacks: tuple[str, ...]) -> None:
 
 
 def collect_results(
-    output: Path, env_ids: list[str], victims: list[str], settings: MatrixSettings, aliases: dict[str, str] | None
+    output: Path,
+    env_ids: list[str],
+    victims: list[str],
+    settings: MatrixSettings,
+    aliases: dict[str, str] | None,
+    trainings: dict[str, tuple[str, float]] | None = None,
 ) -> dict[str, dict[str, Any]]:
     """:func:`collect_matrix` at every radius and in every test-action mode: radius key -> mode -> summary."""
     return {
         radius_key(radius): {
-            actions: collect_matrix(output, env_ids, victims, settings.seeds, actions, radius, aliases)
+            actions: collect_matrix(output, env_ids, victims, settings.seeds, actions, radius, aliases, trainings)
             for actions in settings.test_actions
         }
         for radius in settings.radii
@@ -1001,11 +1109,15 @@ _TEST_ACTIONS_SUFFIX = {
 
 
 def matrix_markdown(
-    results: dict[str, dict[str, Any]], settings: MatrixSettings, timing: dict[str, Any] | None = None
+    results: dict[str, dict[str, Any]],
+    settings: MatrixSettings,
+    timing: dict[str, Any] | None = None,
+    trainings: dict[str, tuple[str, float]] | None = None,
 ) -> str:
     """The report of :func:`collect_results`' output (radius key -> test-action mode -> summary): the bar's
     verdict per scenario and radius, then per radius and mode the tables of every scenario, then the wall
-    times of :func:`grid_timing` where given."""
+    times of :func:`grid_timing` where given. ``trainings``: the victims that share a training
+    (:func:`shared_trainings`), said in the header."""
     modes = list(dict.fromkeys(actions for by_mode in results.values() for actions in by_mode))
     radii = ", ".join(results)
     base = ", ".join(ATTACK_LABELS[attack] for attack in BASE_UNSEEN_ATTACKS)
@@ -1026,6 +1138,15 @@ def matrix_markdown(
         "which is judged on the means). 'Clearly better' = the 95% intervals do not overlap.",
         "",
     ]
+    if trainings:
+        shared = "; ".join(
+            f"{victim} at d: {trained_as} trained at {scale:g} d" for victim, (trained_as, scale) in trainings.items()
+        )
+        lines += [
+            "Victims that differ from another only by their YAML radius attack that victim's training at their own "
+            f"training radius (no training of their own; their attackers and tests are theirs, at d): {shared}.",
+            "",
+        ]
     verdicts = frontier_verdicts(results)
     for actions, by_env in verdicts.items():
         for env_id, by_radius in by_env.items():
@@ -1517,12 +1638,13 @@ def write_report(
     settings: MatrixSettings,
     aliases: dict[str, str],
     timing: dict[str, Any] | None = None,
+    trainings: dict[str, tuple[str, float]] | None = None,
 ) -> dict[str, dict[str, Any]]:
     """``matrix.md`` (with the wall times of :func:`grid_timing` where given) and the figures
     (``matrix[_d<r>][_<mode>].png``, ``frontier[_<mode>].png``) from the finished tests; returns
     :func:`collect_results`' output."""
-    results = collect_results(output, env_ids, victims, settings, aliases)
-    (output / "matrix.md").write_text(matrix_markdown(results, settings, timing))
+    results = collect_results(output, env_ids, victims, settings, aliases, trainings)
+    (output / "matrix.md").write_text(matrix_markdown(results, settings, timing, trainings))
     for index, actions in enumerate(settings.test_actions):
         suffix = "" if index == 0 else f"_{actions}"
         for radius in settings.radii:
@@ -1548,9 +1670,11 @@ def robustness(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     older = {"test_envs": grid.TEST_ENVS_OF_OLDER_GRIDS, "attacker_envs": ATTACKER_ENVS_OF_OLDER_GRIDS}
     grid.check_settings_file(output, per_result, absent=older)
     aliases = run_victims(victims, settings, env_ids)
-    jobs = plan_matrix(
-        env_ids, list(dict.fromkeys(aliases.values())), settings.seeds, settings.test_actions, settings.radii
-    )
+    runs = list(dict.fromkeys(aliases.values()))
+    # a victim this folder already trained on its own (a grid from before trainings were shared) keeps its runs
+    shared = shared_trainings(runs, settings, env_ids)
+    trainings = {victim: to for victim, to in shared.items() if not trained_alone(output, victim, env_ids, settings)}
+    jobs = plan_matrix(env_ids, runs, settings.seeds, settings.test_actions, settings.radii, trainings)
     if args.reuse:
         grid.check_results_have_their_inputs(jobs, output)  # a reused run is another model than theirs
         reused = reuse_reproduce_runs(Path(args.reuse), jobs, settings)
@@ -1562,13 +1686,15 @@ def robustness(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     start = time.perf_counter()
     failures, signum = grid.execute_grid("robustness", jobs, settings, args)
     wall_time_s = grid.accumulated_wall_time(output / "matrix.json", start)
-    results = write_report(output, env_ids, victims, settings, aliases, grid_timing(jobs, output, wall_time_s, aliases))
+    timing = grid_timing(jobs, output, wall_time_s, aliases)
+    results = write_report(output, env_ids, victims, settings, aliases, timing, trainings)
     statuses = grid.statuses_of(jobs, output)
     grid.write_json(
         output / "matrix.json",
         {
             "settings": asdict(settings),
             "victims": aliases,
+            "trainings": {victim: {"victim": shared, "scale": scale} for victim, (shared, scale) in trainings.items()},
             "results_by_radius": results,
             "verdicts": frontier_verdicts(results),
             "jobs": statuses,

@@ -148,6 +148,11 @@ variants:
     critic_data: {name: clean}
   # The recommended robust configuration (sb3_rmarl.rmarl.RECOMMENDED_OPTIONS; the robustness pages of docs/results/)
   robust: *robust
+  # robust trained inside half the threat's ball: in the robustness grid, its training at d is robust's at d / 2
+  # (one training, shared), so it shows what a user gets who trains at half the radius they fear
+  robust_half_radius:
+    <<: *robust
+    perturbation_radius: 0.5
   # robust, with the actors reading the env's codes decoded (sb3_rmarl/common/one_hot.py: the speaker's message
   # stays intact under any perturbation of radius below 1/2, the goal's colour below 1/4); on an env that declares
   # no codes it trains what robust trains
