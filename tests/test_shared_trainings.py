@@ -17,6 +17,7 @@ from sb3_rmarl.zoo.robustness_matrix import (
     plan_matrix,
     run_victims,
     shared_trainings,
+    shown_trainings,
     trained_alone,
     victim_test,
 )
@@ -111,6 +112,10 @@ def test_the_report_reads_the_shared_training_clean_test(tmp_path):
     assert half["worst_unseen"]["mean"] == pytest.approx(-90.15)
     text = matrix_markdown(results, settings, None, trainings)
     assert f"{HALF} at d: {ROBUST} trained at 0.5 d" in text
+    # under the names the grid's victims were given
+    aliases = {"rmarl:robust": ROBUST, HALF: HALF}
+    assert shown_trainings(trainings, aliases) == {HALF: ("rmarl:robust", 0.5)}
+    assert shown_trainings(trainings, {HALF: HALF}) == trainings  # robust not in the grid: its run's name
 
 
 def test_a_folder_that_trained_the_variant_on_its_own_keeps_its_runs(tmp_path):

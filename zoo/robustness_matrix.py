@@ -635,6 +635,15 @@ def shared_trainings(victims: list[str], settings: MatrixSettings, env_ids: list
     return trainings
 
 
+def shown_trainings(
+    trainings: dict[str, tuple[str, float]], aliases: dict[str, str] | None
+) -> dict[str, tuple[str, float]]:
+    """``trainings`` under the names the report gives (the first victim of :func:`run_victims`' ``aliases`` that
+    uses a run; a run no victim of the grid uses keeps its own name)."""
+    names = {run: victim for victim, run in reversed(list((aliases or {}).items()))}
+    return {names.get(victim, victim): (names.get(to, to), scale) for victim, (to, scale) in trainings.items()}
+
+
 def trained_alone(output: Path, victim: str, env_ids: list[str], settings: MatrixSettings) -> bool:
     """Whether ``output`` holds a finished training of ``victim`` under its own name, at any of the grid's
     scenarios, seeds and radii."""
@@ -1117,7 +1126,7 @@ def matrix_markdown(
     """The report of :func:`collect_results`' output (radius key -> test-action mode -> summary): the bar's
     verdict per scenario and radius, then per radius and mode the tables of every scenario, then the wall
     times of :func:`grid_timing` where given. ``trainings``: the victims that share a training
-    (:func:`shared_trainings`), said in the header."""
+    (:func:`shown_trainings`), said in the header."""
     modes = list(dict.fromkeys(actions for by_mode in results.values() for actions in by_mode))
     radii = ", ".join(results)
     base = ", ".join(ATTACK_LABELS[attack] for attack in BASE_UNSEEN_ATTACKS)
@@ -1644,7 +1653,9 @@ def write_report(
     (``matrix[_d<r>][_<mode>].png``, ``frontier[_<mode>].png``) from the finished tests; returns
     :func:`collect_results`' output."""
     results = collect_results(output, env_ids, victims, settings, aliases, trainings)
-    (output / "matrix.md").write_text(matrix_markdown(results, settings, timing, trainings))
+    (output / "matrix.md").write_text(
+        matrix_markdown(results, settings, timing, shown_trainings(trainings or {}, aliases))
+    )
     for index, actions in enumerate(settings.test_actions):
         suffix = "" if index == 0 else f"_{actions}"
         for radius in settings.radii:
