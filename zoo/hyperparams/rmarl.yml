@@ -153,6 +153,14 @@ variants:
   robust_half_radius:
     <<: *robust
     perturbation_radius: 0.5
+  # Where robust's clean cost comes from: its 20 actor steps per update (Table I's GDA steps; MADDPG takes one),
+  # or its perturbed samples (half of them; here a quarter)
+  robust_one_step:
+    <<: *robust
+    gda_steps: 1
+  robust_mostly_clean:
+    <<: *robust
+    perturbation_sampling: {clean_prob: 0.75}
   # robust, with the actors reading the env's codes decoded (sb3_rmarl/common/one_hot.py: the speaker's message
   # stays intact under any perturbation of radius below 1/2, the goal's colour below 1/4); on an env that declares
   # no codes it trains what robust trains
