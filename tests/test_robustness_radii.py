@@ -22,6 +22,7 @@ from sb3_rmarl.zoo.robustness_matrix import (
     grid_timing,
     matrix_markdown,
     mode_attacks,
+    pick_text,
     plan_matrix,
     plot_frontier,
     run_victims,
@@ -276,8 +277,12 @@ def test_what_to_pick_at_a_threat_radius_on_hand_made_rows():
     assert pick["most_robust"]["clean_cost"] == 0.4
     cheap_and_robust = threat_pick({**rows, "rmarl:robust": row(-51.0, -100.0, 0.02)})
     assert cheap_and_robust["cheap"]["victim"] == "rmarl:robust" and cheap_and_robust["cheap"]["clearly_above_maddpg"]
-    # a victim whose worst case is still waiting could beat the pick: no pick yet
-    assert threat_pick({**rows, "rmarl:robust": {"cells": {"clean": {"mean": -51.0}}, "clean_cost": 0.02}}) is None
+    assert pick["waiting"] == [] and "waiting" not in pick_text(pick)
+    # a victim whose worst case is still waiting could beat the pick: the pick over the others, said to be so far
+    so_far = threat_pick({**rows, "rmarl:robust": {"cells": {"clean": {"mean": -51.0}}, "clean_cost": 0.02}})
+    assert so_far["waiting"] == ["rmarl:robust"] and so_far["most_robust"]["victim"] == "rmarl"
+    assert pick_text(so_far).endswith("; so far: rmarl:robust waiting")
+    assert threat_pick({**rows, "maddpg": {"cells": {}}}) is None  # nothing to measure the others against
     assert threat_pick({"m3ddpg": rows["m3ddpg"]}) is None  # the clean cost's reference is not a victim
     # MADDPG alone: the pick is MADDPG, never "clearly above" itself
     alone = threat_pick({"maddpg": rows["maddpg"]})

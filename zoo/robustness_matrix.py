@@ -993,11 +993,13 @@ def threat_pick(rows: dict[str, Any]) -> dict[str, Any] | None:
     - ``most_robust``: the victim with the highest mean worst unseen reward, whatever its clean cost;
 
     each with its worst unseen cell, its clean cost and whether that worst case is clearly above MADDPG's
-    (:func:`clearly_better`). ``None`` while MADDPG is not a victim or any victim's clean or worst unseen cell
-    waits: a pick over the finished victims only could name one that a waiting victim beats.
+    (:func:`clearly_better`); ``waiting``: the victims whose clean or worst unseen cell still waits, left out (a
+    pick so far, which one of them may beat). ``None`` while MADDPG is not a victim or waits itself.
     """
-    if "maddpg" not in rows or any(_frontier_point(row) is None or "clean_cost" not in row for row in rows.values()):
+    waiting = [name for name, row in rows.items() if _frontier_point(row) is None or "clean_cost" not in row]
+    if "maddpg" not in rows or "maddpg" in waiting:
         return None
+    rows = {name: row for name, row in rows.items() if name not in waiting}
     maddpg_worst = rows["maddpg"]["worst_unseen"]
 
     def best(victims: list[str]) -> dict[str, Any]:
@@ -1012,18 +1014,21 @@ def threat_pick(rows: dict[str, Any]) -> dict[str, Any] | None:
         }
 
     cheap = [victim for victim, row in rows.items() if row["clean_cost"] <= MAX_CLEAN_COST]
-    return {"cheap": best(cheap), "most_robust": best(list(rows))}
+    return {"cheap": best(cheap), "most_robust": best(list(rows)), "waiting": waiting}
 
 
-def _pick_text(pick: dict[str, Any]) -> str:
+def pick_text(pick: dict[str, Any]) -> str:
     """The advice of a :func:`threat_pick`: a robust victim only where its worst case is clearly better."""
     cheap, robust = pick["cheap"], pick["most_robust"]
     if cheap["clearly_above_maddpg"]:
-        return f"{cheap['victim']} (a clearly better worst case at most {MAX_CLEAN_COST:.0%} clean cost)"
-    if robust["clearly_above_maddpg"]:
+        text = f"{cheap['victim']} (a clearly better worst case at most {MAX_CLEAN_COST:.0%} clean cost)"
+    elif robust["clearly_above_maddpg"]:
         cost = _cost_text(robust["clean_cost"], robust["clean_cost_ci95"])
-        return f"{robust['victim']} if its worst case is worth {cost} of clean reward, else maddpg"
-    return "maddpg (no victim's worst case is clearly above its)"
+        text = f"{robust['victim']} if its worst case is worth {cost} of clean reward, else maddpg"
+    else:
+        text = "maddpg (no victim's worst case is clearly above its)"
+    waiting = pick.get("waiting")
+    return f"{text}; so far: {', '.join(waiting)} waiting" if waiting else text
 
 
 def frontier_overview_markdown(grids: dict[str, dict[str, dict[str, Any]]]) -> str:
@@ -1047,7 +1052,8 @@ def frontier_overview_markdown(grids: dict[str, dict[str, dict[str, Any]]]) -> s
         f"clean cost of at most {MAX_CLEAN_COST:.0%}), and what the measured points say to pick: of the victims "
         f"within {MAX_CLEAN_COST:.0%} of MADDPG's clean reward (means), the one with the best worst unseen reward; "
         "the victim with the best worst unseen reward of all and its clean cost; a robust victim is advised only "
-        "where its worst case is clearly above MADDPG's (the 95% intervals over seeds do not overlap). Rewards: "
+        "where its worst case is clearly above MADDPG's (the 95% intervals over seeds do not overlap); a pick "
+        "made before every victim has finished says which still wait (one of them may beat it). Rewards: "
         "team sum, mpe2 scale, mean over seeds +- 95% CI.",
         "",
     ]
@@ -1105,7 +1111,7 @@ def frontier_overview_markdown(grids: dict[str, dict[str, dict[str, Any]]]) -> s
                     _cost_text(entry["clean_cost"], entry["clean_cost_ci95"]),
                 )
             ]
-            lines.append("| " + " | ".join([env_id, f"{radius:g}", *cells, _pick_text(pick)]) + " |")
+            lines.append("| " + " | ".join([env_id, f"{radius:g}", *cells, pick_text(pick)]) + " |")
         lines.append("")
     return "\n".join(lines)
 
