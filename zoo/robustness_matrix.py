@@ -434,7 +434,7 @@ def grid_timing(
     :param aliases: victim -> the victim whose runs it uses (:func:`run_victims`): trainings are named by the
         first victim that uses them.
     """
-    names = {run: victim for victim, run in reversed(list((aliases or {}).items()))}
+    names = shown_names(aliases)
     groups: dict[str, dict[str, Any]] = {}
     for job in jobs:
         group = groups.setdefault(_timing_group(job, names), {"planned": 0, "done": 0, "seconds": []})
@@ -635,12 +635,17 @@ def shared_trainings(victims: list[str], settings: MatrixSettings, env_ids: list
     return trainings
 
 
+def shown_names(aliases: dict[str, str] | None) -> dict[str, str]:
+    """Run -> the name the report gives it: the first victim of :func:`run_victims`' ``aliases`` that uses it."""
+    return {run: victim for victim, run in reversed(list((aliases or {}).items()))}
+
+
 def shown_trainings(
     trainings: dict[str, tuple[str, float]], aliases: dict[str, str] | None
 ) -> dict[str, tuple[str, float]]:
     """``trainings`` under the names the report gives (the first victim of :func:`run_victims`' ``aliases`` that
     uses a run; a run no victim of the grid uses keeps its own name)."""
-    names = {run: victim for victim, run in reversed(list((aliases or {}).items()))}
+    names = shown_names(aliases)
     return {names.get(victim, victim): (names.get(to, to), scale) for victim, (to, scale) in trainings.items()}
 
 
@@ -1689,8 +1694,11 @@ def robustness(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     aliases = run_victims(victims, settings, env_ids)
     runs = list(dict.fromkeys(aliases.values()))
     # a victim this folder already trained on its own (a grid from before trainings were shared) keeps its runs
-    shared = shared_trainings(runs, settings, env_ids)
-    trainings = {victim: to for victim, to in shared.items() if not trained_alone(output, victim, env_ids, settings)}
+    trainings = {
+        victim: training
+        for victim, training in shared_trainings(runs, settings, env_ids).items()
+        if not trained_alone(output, victim, env_ids, settings)
+    }
     jobs = plan_matrix(env_ids, runs, settings.seeds, settings.test_actions, settings.radii, trainings)
     if args.reuse:
         grid.check_results_have_their_inputs(jobs, output)  # a reused run is another model than theirs
@@ -1711,7 +1719,7 @@ def robustness(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
         {
             "settings": asdict(settings),
             "victims": aliases,
-            "trainings": {victim: {"victim": shared, "scale": scale} for victim, (shared, scale) in trainings.items()},
+            "trainings": {victim: {"victim": to, "scale": scale} for victim, (to, scale) in trainings.items()},
             "results_by_radius": results,
             "verdicts": frontier_verdicts(results),
             "jobs": statuses,
