@@ -19,7 +19,7 @@ Pages:
 - ``speaker_words_<grid>.md``: what each trained speaker of a grid says per goal and whether its actor is dead
   (``results/robustness/<grid>/speaker_words.json``, written by ``scripts/speaker_words.py``);
 - ``robustness_frontier.md``: over every ``frontier_*`` grid, the bar's verdict and what the measured frontier
-  says to pick at each scenario and radius (``zoo.robustness_matrix.frontier_overview_markdown``).
+  says to pick at each scenario and radius (``zoo.robustness_report.frontier_overview_markdown``).
 """
 
 from __future__ import annotations
@@ -33,14 +33,18 @@ from pathlib import Path
 
 from sb3_rmarl.zoo import paper_report
 from sb3_rmarl.zoo.reproduce import PAPER_ALGOS
-from sb3_rmarl.zoo.robustness_matrix import (
+from sb3_rmarl.zoo.robustness_plan import (
     MatrixSettings,
-    collect_results,
-    frontier_overview_markdown,
     grid_timing,
-    matrix_markdown,
     plan_matrix,
     shown_trainings,
+)
+from sb3_rmarl.zoo.robustness_report import (
+    frontier_overview_markdown,
+    matrix_markdown,
+)
+from sb3_rmarl.zoo.robustness_results import (
+    collect_results,
 )
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -8,15 +8,19 @@ import torch as th
 from sb3_rmarl.perturbations import ObservationAblation, make_perturbation
 from sb3_rmarl.wrappers import PerturbedObservation, get_agent_layout, get_registration, make_marl_env, register_env
 from sb3_rmarl.zoo import grid
-from sb3_rmarl.zoo.robustness_matrix import (
+from sb3_rmarl.zoo.robustness_plan import (
     UNSEEN_ATTACKS,
     MatrixJob,
     MatrixSettings,
-    collect_results,
     env_probes,
-    matrix_markdown,
     plan_matrix,
     probe_config,
+)
+from sb3_rmarl.zoo.robustness_report import (
+    matrix_markdown,
+)
+from sb3_rmarl.zoo.robustness_results import (
+    collect_results,
 )
 
 LISTENER = "simple_speaker_listener_v4"

@@ -10,18 +10,22 @@ from zoo_helpers import tiny_yaml_dir
 
 from sb3_rmarl.zoo import grid
 from sb3_rmarl.zoo.config import load_hyperparams
-from sb3_rmarl.zoo.robustness_matrix import (
+from sb3_rmarl.zoo.robustness_plan import (
     ATTACKS,
     BASE_ATTACKS,
     TEST_ACTIONS,
     UNSEEN_ATTACKS,
     MatrixJob,
     MatrixSettings,
-    collect_matrix,
-    matrix_markdown,
     mode_attacks,
-    outcome_of,
     plan_matrix,
+)
+from sb3_rmarl.zoo.robustness_report import (
+    matrix_markdown,
+)
+from sb3_rmarl.zoo.robustness_results import (
+    collect_matrix,
+    outcome_of,
 )
 
 

@@ -11,23 +11,29 @@ from sb3_rmarl.zoo import grid
 from sb3_rmarl.zoo.cli import main
 from sb3_rmarl.zoo.config import load_hyperparams
 from sb3_rmarl.zoo.robustness_matrix import (
+    check_untagged_radius,
+)
+from sb3_rmarl.zoo.robustness_plan import (
     BASE_ATTACKS,
     MatrixJob,
     MatrixSettings,
-    check_untagged_radius,
+    grid_timing,
+    mode_attacks,
+    plan_matrix,
+    run_victims,
+    victim_attacks,
+)
+from sb3_rmarl.zoo.robustness_report import (
+    frontier_overview_markdown,
+    matrix_markdown,
+    plot_frontier,
+)
+from sb3_rmarl.zoo.robustness_results import (
     collect_matrix,
     collect_results,
-    frontier_overview_markdown,
     frontier_verdict,
-    grid_timing,
-    matrix_markdown,
-    mode_attacks,
     pick_text,
-    plan_matrix,
-    plot_frontier,
-    run_victims,
     threat_pick,
-    victim_attacks,
 )
 
 ROOT = Path(__file__).resolve().parent.parent

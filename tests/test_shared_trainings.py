@@ -9,17 +9,21 @@ import yaml
 from sb3_rmarl.zoo import grid
 from sb3_rmarl.zoo.cli import main
 from sb3_rmarl.zoo.config import HYPERPARAMS_DIR
-from sb3_rmarl.zoo.robustness_matrix import (
+from sb3_rmarl.zoo.robustness_plan import (
     MatrixJob,
     MatrixSettings,
-    collect_results,
-    matrix_markdown,
     plan_matrix,
     run_victims,
     shared_trainings,
     shown_trainings,
     trained_alone,
     victim_test,
+)
+from sb3_rmarl.zoo.robustness_report import (
+    matrix_markdown,
+)
+from sb3_rmarl.zoo.robustness_results import (
+    collect_results,
 )
 
 SPREAD = "simple_spread_v3"
