@@ -161,6 +161,12 @@ variants:
   robust_mostly_clean:
     <<: *robust
     perturbation_sampling: {clean_prob: 0.75}
+  # both: robust_mostly_clean (spread's clean cost gone) with one actor step per update, as MADDPG takes; on
+  # speaker_listener robust_mostly_clean's speakers still end dead, which the 20 steps per update are suspected of
+  robust_one_step_mostly_clean:
+    <<: *robust
+    gda_steps: 1
+    perturbation_sampling: {clean_prob: 0.75}
   # robust, with the actors reading the env's codes decoded (sb3_rmarl/common/one_hot.py: the speaker's message
   # stays intact under any perturbation of radius below 1/2, the goal's colour below 1/4); on an env that declares
   # no codes it trains what robust trains
