@@ -183,6 +183,13 @@ variants:
     <<: *robust
     decode_one_hot: true
     learning_rate: 0.001
+  # robust_decoded_low_lr (its speakers keep speaking) on three-quarters-clean samples (robust_mostly_clean: the
+  # clean cost of spread gone)
+  robust_decoded_low_lr_mostly_clean:
+    <<: *robust
+    decode_one_hot: true
+    learning_rate: 0.001
+    perturbation_sampling: {clean_prob: 0.75}
 
 # waterworld (PettingZoo 1.25 only; thrusts in [-1, 1]): the settings of benchmarks/learning_signal.py
 sisl/waterworld_v4:
