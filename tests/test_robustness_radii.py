@@ -270,6 +270,31 @@ def test_the_frontier_verdict_on_hand_made_rows():
     assert frontier_verdict(references, 0.5) is None  # no recommended victim in the grid
 
 
+def test_every_candidate_is_judged_by_the_recommended_configurations_bar():
+    def row(clean, worst, cost=None, ci=1.0):
+        cells = {"clean": {"mean": clean, "ci95": ci}}
+        made = {"cells": cells, "worst_unseen": {"attack": "learned", "mean": worst, "ci95": ci}}
+        return made if cost is None else {**made, "clean_cost": cost}
+
+    references = {"maddpg": row(-50.0, -120.0, 0.0), "m3ddpg": row(-50.5, -125.0), "rmarl": row(-70.0, -130.0)}
+    cheap = row(-51.0, -100.0, 0.02)  # meets the bar at d <= 0.5
+    costly = row(-60.0, -80.0, 0.2)  # a far better worst case at 20% clean cost: (b) fails
+    at_half = {**references, "rmarl:robust": costly, "rmarl:cheap": cheap, "rmarl:late": {"cells": {}}}
+    at_one = {**references, "rmarl:robust": costly, "rmarl:cheap": row(-55.0, -125.0, 0.1)}
+    results = {"0.5": {"deterministic": {SPREAD: at_half}}, "1": {"deterministic": {SPREAD: at_one}}}
+    page = frontier_overview_markdown({"grid": results}).splitlines()
+    start = page.index("## Every candidate against the same bar")
+    table = [line for line in page[start:] if line.startswith("| rmarl")]
+    # the references are judged by nobody; a candidate's own verdict is that of frontier_verdict(rows, d, victim)
+    assert table == [
+        "| rmarl:robust | yes / no | yes / n/a | 1 of 2 |",  # at d = 1 the bar asks only (a)
+        "| rmarl:cheap | yes / yes | no / n/a | 1 of 2 |",  # MADDPG dominates it at d = 1
+        "| rmarl:late | waiting / waiting | - | 0 of 2 (1 waiting) (1 not run) |",
+    ]
+    assert frontier_verdict(at_half, 0.5, "rmarl:cheap")["meets"] is True
+    assert frontier_verdict(at_one, 1.0, "rmarl:late") is None
+
+
 def test_what_to_pick_at_a_threat_radius_on_hand_made_rows():
     def row(clean, worst, cost, ci=1.0):
         cells = {"clean": {"mean": clean, "ci95": ci}}

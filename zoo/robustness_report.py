@@ -114,8 +114,47 @@ def frontier_overview_markdown(grids: dict[str, dict[str, dict[str, Any]]]) -> s
                 )
             ]
             lines.append("| " + " | ".join([env_id, f"{radius:g}", *cells, pick_text(pick)]) + " |")
-        lines.append("")
+        lines += ["", *_candidates_markdown(chosen, mode_text)]
     return "\n".join(lines)
+
+
+def _candidates_markdown(points: list[tuple[str, str, float, dict[str, Any]]], mode_text: str) -> list[str]:
+    """Every victim but the references judged by the recommended configuration's bar at every scenario and
+    radius: which one configuration the measured points support."""
+    victims = [
+        victim
+        for victim in dict.fromkeys(victim for *_, rows in points for victim in rows)
+        if victim not in DOMINANCE_REFERENCES
+    ]
+    header = [f"{env_id} d = {radius:g}" for _, env_id, radius, _ in points]
+    lines = [
+        f"## Every candidate against the same bar{mode_text}",
+        "",
+        "Per victim (MADDPG, M3DDPG and paper-RMARL are the references), (a) / (b) of the bar above at each "
+        "scenario and radius; '-' where the victim is not in that grid. The last column counts the points where it "
+        "meets the whole bar.",
+        "",
+        "| victim | " + " | ".join(header) + " | meets the bar |",
+        "|---" * (len(header) + 2) + "|",
+    ]
+    for victim in victims:
+        verdicts = [frontier_verdict(rows, radius, victim) for _, _, radius, rows in points]
+        cells = [
+            "-"
+            if verdict is None
+            else _mark(verdict["not_dominated"])
+            + " / "
+            + (_mark(verdict["gain"]) if verdict["gain_applies"] else "n/a")
+            for verdict in verdicts
+        ]
+        judged = [verdict for verdict in verdicts if verdict is not None]
+        met = sum(verdict["meets"] is True for verdict in judged)
+        waiting = sum(verdict["meets"] is None for verdict in judged)
+        count = f"{met} of {len(verdicts)}" + (f" ({waiting} waiting)" if waiting else "")
+        if len(judged) < len(verdicts):
+            count += f" ({len(verdicts) - len(judged)} not run)"
+        lines.append(f"| {victim} | " + " | ".join(cells) + f" | {count} |")
+    return [*lines, ""]
 
 
 # what a mode's section headers add (the deterministic tables keep the headers they had before the modes)

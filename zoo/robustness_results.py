@@ -279,8 +279,9 @@ def frontier_point(row: dict[str, Any] | None) -> tuple[dict[str, Any], dict[str
     return row["cells"]["clean"], row["worst_unseen"]
 
 
-def frontier_verdict(rows: dict[str, Any], radius: float) -> dict[str, Any] | None:
-    """The bar at one scenario and radius, for :data:`RECOMMENDED` (``None`` where it is not a victim):
+def frontier_verdict(rows: dict[str, Any], radius: float, victim: str = RECOMMENDED) -> dict[str, Any] | None:
+    """The bar at one scenario and radius, for ``victim`` (:data:`RECOMMENDED` unless another candidate is
+    judged by the same bar; ``None`` where it is not a victim of the grid):
 
     (a) not dominated by MADDPG, M3DDPG or paper-RMARL: none of them has both a clean and a worst unseen
         reward clearly better than its own (:func:`clearly_better`: the 95% intervals over seeds do not
@@ -291,9 +292,9 @@ def frontier_verdict(rows: dict[str, Any], radius: float) -> dict[str, Any] | No
     Each criterion is ``True`` or ``False`` once decided (a criterion that fails on what is measured fails),
     ``None`` while a row it needs is waiting or absent from the grid (``absent``); ``meets`` is both.
     """
-    if RECOMMENDED not in rows:
+    if victim not in rows:
         return None
-    own = frontier_point(rows[RECOMMENDED])
+    own = frontier_point(rows[victim])
     absent = [reference for reference in DOMINANCE_REFERENCES if reference not in rows]
     not_dominated_by: dict[str, bool | None] = {}
     for reference in DOMINANCE_REFERENCES:
@@ -304,7 +305,7 @@ def frontier_verdict(rows: dict[str, Any], radius: float) -> dict[str, Any] | No
             not_dominated_by[reference] = not (clearly_better(other[0], own[0]) and clearly_better(other[1], own[1]))
     not_dominated = _all_of(list(not_dominated_by.values()))
     verdict: dict[str, Any] = {
-        "victim": RECOMMENDED,
+        "victim": victim,
         "absent": absent,
         "not_dominated_by": not_dominated_by,
         "not_dominated": not_dominated,
@@ -314,13 +315,13 @@ def frontier_verdict(rows: dict[str, Any], radius: float) -> dict[str, Any] | No
     if radius <= GAIN_MAX_RADIUS:
         maddpg = frontier_point(rows.get("maddpg"))
         beats = None if own is None or maddpg is None else clearly_better(own[1], maddpg[1])
-        cost = rows[RECOMMENDED].get("clean_cost")
+        cost = rows[victim].get("clean_cost")
         cheap = None if cost is None else cost <= MAX_CLEAN_COST
         gain = _all_of([beats, cheap])
         verdict.update(
             beats_maddpg_worst_unseen=beats,
             clean_cost=cost,
-            clean_cost_ci95=rows[RECOMMENDED].get("clean_cost_ci95"),
+            clean_cost_ci95=rows[victim].get("clean_cost_ci95"),
             clean_cost_at_most_5pct=cheap,
             gain=gain,
         )
