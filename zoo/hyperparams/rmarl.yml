@@ -161,8 +161,8 @@ variants:
   robust_mostly_clean:
     <<: *robust
     perturbation_sampling: {clean_prob: 0.75}
-  # both: robust_mostly_clean (spread's clean cost gone) with one actor step per update, as MADDPG takes; on
-  # speaker_listener robust_mostly_clean's speakers still end dead, which the 20 steps per update are suspected of
+  # both: robust_mostly_clean (spread's clean cost gone) with one actor step per update, as MADDPG takes: does
+  # either keep speaker_listener's speakers alive, as robust_decoded_low_lr's smaller steps do?
   robust_one_step_mostly_clean:
     <<: *robust
     gda_steps: 1
@@ -176,9 +176,9 @@ variants:
   # robust_decoded at a tenth of Table I's learning rate (actors, critics and adversaries). On speaker_listener
   # every robust speaker's actor ends with a hidden layer that is constant over the goals (ReLU units that never
   # fire; with tanh, saturated ones): one word for every goal, and no gradient left to learn another
-  # (docs/results/speaker_words_frontier_simple_speaker_listener.md). The likely cause: with 20 actor steps per
-  # update, Adam's steps on a speaker gradient that is noise until the listener reads the message move its weights
-  # 20 times as often as MADDPG's one step does; smaller steps keep its layers alive
+  # (docs/results/speaker_words_frontier_simple_speaker_listener.md). The likely cause: Adam's steps on a speaker
+  # gradient that is noise until the listener reads the message; smaller steps keep its layers alive. Not the 20
+  # actor steps per update: the speakers of robust_one_step and robust_one_step_mostly_clean (one step) die too
   robust_decoded_low_lr:
     <<: *robust
     decode_one_hot: true
