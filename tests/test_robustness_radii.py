@@ -242,45 +242,46 @@ def test_the_new_attacks_effect_and_the_gradient_masking_mark(tmp_path):
     assert rows["maddpg"]["holds_only_against_gradient_attacks"] is True
 
 
-def test_the_frontier_verdict_on_hand_made_rows():
-    def row(clean, worst, cost=None, ci=1.0):
-        cells = {"clean": {"mean": clean, "ci95": ci}}
-        made = {"cells": cells, "worst_unseen": {"attack": "learned", "mean": worst, "ci95": ci}}
-        return made if cost is None else {**made, "clean_cost": cost}
+def _row(clean, worst, cost=None, ci=1.0):
+    """A victim's row as collect_results gives it, with what the verdicts read."""
+    cells = {"clean": {"mean": clean, "ci95": ci}}
+    made = {"cells": cells, "worst_unseen": {"attack": "learned", "mean": worst, "ci95": ci}}
+    return made if cost is None else {**made, "clean_cost": cost}
 
-    references = {"maddpg": row(-50.0, -120.0, 0.0), "m3ddpg": row(-50.5, -125.0), "rmarl": row(-70.0, -130.0)}
-    meets = frontier_verdict({**references, "rmarl:robust": row(-51.0, -100.0, 0.02)}, 0.5)
+
+def _references():
+    return {"maddpg": _row(-50.0, -120.0, 0.0), "m3ddpg": _row(-50.5, -125.0), "rmarl": _row(-70.0, -130.0)}
+
+
+def test_the_frontier_verdict_on_hand_made_rows():
+    references = _references()
+    meets = frontier_verdict({**references, "rmarl:robust": _row(-51.0, -100.0, 0.02)}, 0.5)
     assert meets["not_dominated"] and meets["beats_maddpg_worst_unseen"] and meets["gain"] and meets["meets"]
     assert meets["not_dominated_by"] == {"maddpg": True, "m3ddpg": True, "rmarl": True}
     # MADDPG's clean and worst unseen intervals both lie wholly above: dominated, at any radius
-    dominated = frontier_verdict({**references, "rmarl:robust": row(-55.0, -125.0, 0.1)}, 1.0)
+    dominated = frontier_verdict({**references, "rmarl:robust": _row(-55.0, -125.0, 0.1)}, 1.0)
     assert dominated["not_dominated_by"]["maddpg"] is False and dominated["meets"] is False
     assert not dominated["gain_applies"] and "gain" not in dominated
     # overlapping intervals decide nothing: a better mean on both axes does not dominate
-    close = frontier_verdict({**references, "rmarl:robust": row(-51.5, -121.0, 0.03, ci=2.0)}, 0.25)
+    close = frontier_verdict({**references, "rmarl:robust": _row(-51.5, -121.0, 0.03, ci=2.0)}, 0.25)
     assert close["not_dominated"] is True
     assert close["beats_maddpg_worst_unseen"] is False and close["meets"] is False  # not beyond the intervals
     # more than 5% clean cost fails (b), though the worst case is far better
-    costly = frontier_verdict({**references, "rmarl:robust": row(-60.0, -80.0, 0.2)}, 0.5)
+    costly = frontier_verdict({**references, "rmarl:robust": _row(-60.0, -80.0, 0.2)}, 0.5)
     assert costly["not_dominated"] and costly["clean_cost_at_most_5pct"] is False and costly["meets"] is False
     # a reference still waiting leaves the verdict open; one that fails decides it
-    waiting = {**references, "m3ddpg": {"cells": {}}, "rmarl:robust": row(-51.0, -100.0, 0.02)}
+    waiting = {**references, "m3ddpg": {"cells": {}}, "rmarl:robust": _row(-51.0, -100.0, 0.02)}
     assert frontier_verdict(waiting, 0.5)["meets"] is None
-    assert frontier_verdict({"rmarl:robust": row(-51.0, -100.0, 0.2)}, 0.5)["meets"] is False
+    assert frontier_verdict({"rmarl:robust": _row(-51.0, -100.0, 0.2)}, 0.5)["meets"] is False
     assert frontier_verdict(references, 0.5) is None  # no recommended victim in the grid
 
 
 def test_every_candidate_is_judged_by_the_recommended_configurations_bar():
-    def row(clean, worst, cost=None, ci=1.0):
-        cells = {"clean": {"mean": clean, "ci95": ci}}
-        made = {"cells": cells, "worst_unseen": {"attack": "learned", "mean": worst, "ci95": ci}}
-        return made if cost is None else {**made, "clean_cost": cost}
-
-    references = {"maddpg": row(-50.0, -120.0, 0.0), "m3ddpg": row(-50.5, -125.0), "rmarl": row(-70.0, -130.0)}
-    cheap = row(-51.0, -100.0, 0.02)  # meets the bar at d <= 0.5
-    costly = row(-60.0, -80.0, 0.2)  # a far better worst case at 20% clean cost: (b) fails
+    references = _references()
+    cheap = _row(-51.0, -100.0, 0.02)  # meets the bar at d <= 0.5
+    costly = _row(-60.0, -80.0, 0.2)  # a far better worst case at 20% clean cost: (b) fails
     at_half = {**references, "rmarl:robust": costly, "rmarl:cheap": cheap, "rmarl:late": {"cells": {}}}
-    at_one = {**references, "rmarl:robust": costly, "rmarl:cheap": row(-55.0, -125.0, 0.1)}
+    at_one = {**references, "rmarl:robust": costly, "rmarl:cheap": _row(-55.0, -125.0, 0.1)}
     results = {"0.5": {"deterministic": {SPREAD: at_half}}, "1": {"deterministic": {SPREAD: at_one}}}
     page = frontier_overview_markdown({"grid": results}).splitlines()
     start = page.index("## Every candidate against the same bar")
@@ -296,17 +297,13 @@ def test_every_candidate_is_judged_by_the_recommended_configurations_bar():
 
 
 def test_what_to_pick_at_a_threat_radius_on_hand_made_rows():
-    def row(clean, worst, cost, ci=1.0):
-        cells = {"clean": {"mean": clean, "ci95": ci}}
-        return {"cells": cells, "worst_unseen": {"attack": "learned", "mean": worst, "ci95": ci}, "clean_cost": cost}
-
-    rows = {"maddpg": row(-50.0, -120.0, 0.0), "m3ddpg": row(-50.5, -119.0, 0.01), "rmarl": row(-70.0, -90.0, 0.4)}
+    rows = {"maddpg": _row(-50.0, -120.0, 0.0), "m3ddpg": _row(-50.5, -119.0, 0.01), "rmarl": _row(-70.0, -90.0, 0.4)}
     # within 5% clean cost M3DDPG has the best worst case, not clearly above MADDPG's; paper-RMARL's is, at 40%
-    pick = threat_pick({**rows, "rmarl:robust": row(-54.0, -110.0, 0.08)})
+    pick = threat_pick({**rows, "rmarl:robust": _row(-54.0, -110.0, 0.08)})
     assert pick["cheap"]["victim"] == "m3ddpg" and pick["cheap"]["clearly_above_maddpg"] is False
     assert pick["most_robust"]["victim"] == "rmarl" and pick["most_robust"]["clearly_above_maddpg"] is True
     assert pick["most_robust"]["clean_cost"] == 0.4
-    cheap_and_robust = threat_pick({**rows, "rmarl:robust": row(-51.0, -100.0, 0.02)})
+    cheap_and_robust = threat_pick({**rows, "rmarl:robust": _row(-51.0, -100.0, 0.02)})
     assert cheap_and_robust["cheap"]["victim"] == "rmarl:robust" and cheap_and_robust["cheap"]["clearly_above_maddpg"]
     assert pick["waiting"] == [] and "waiting" not in pick_text(pick)
     # a victim whose worst case is still waiting could beat the pick: the pick over the others, said to be so far
