@@ -185,11 +185,17 @@ variants:
     learning_rate: 0.001
   # robust_decoded_low_lr (its speakers keep speaking) on three-quarters-clean samples (robust_mostly_clean: the
   # clean cost of spread gone)
-  robust_decoded_low_lr_mostly_clean:
+  robust_decoded_low_lr_mostly_clean: &decoded_low_lr_mostly_clean
     <<: *robust
     decode_one_hot: true
     learning_rate: 0.001
     perturbation_sampling: {clean_prob: 0.75}
+  # robust_decoded_low_lr_mostly_clean trained inside half the threat's ball (as robust_half_radius: in the
+  # robustness grid its training at d is that one's at d / 2, shared): does the smaller ball buy back the clean cost
+  # that the full one takes at d = 0.5, and how much of the worst case does it give up?
+  robust_decoded_low_lr_mostly_clean_half_radius:
+    <<: *decoded_low_lr_mostly_clean
+    perturbation_radius: 0.5
 
 # waterworld (PettingZoo 1.25 only; thrusts in [-1, 1]): the settings of benchmarks/learning_signal.py
 sisl/waterworld_v4:
