@@ -12,7 +12,7 @@ from pettingzoo import ParallelEnv
 from sb3_rmarl import M3DDPG, MADDPG, MAPPO, RMARL
 from sb3_rmarl.common.buffers import MultiAgentReplayBuffer, agent_mean
 from sb3_rmarl.mappo.buffer import MultiAgentRolloutBuffer
-from sb3_rmarl.rmarl.components import RECOMMENDED_OPTIONS
+from sb3_rmarl.rmarl import recommended_options
 from sb3_rmarl.training.resume import load_run_state, save_run_state
 from sb3_rmarl.wrappers import MultiAgentJointEnv, get_agent_layout, make_marl_env, register_env
 
@@ -222,7 +222,7 @@ def test_gae_cuts_each_agents_trajectory_where_it_leaves():
 
 @pytest.mark.parametrize(
     "algo, options",
-    [(MADDPG, {}), (RMARL, {}), (RMARL, RECOMMENDED_OPTIONS), (M3DDPG, {}), (MAPPO, {})],
+    [(MADDPG, {}), (RMARL, {}), (RMARL, recommended_options("relay_v0")), (M3DDPG, {}), (MAPPO, {})],
     ids=["maddpg", "rmarl", "rmarl-recommended", "m3ddpg", "mappo"],
 )
 def test_every_algorithm_trains_saves_and_loads_on_an_env_whose_agents_leave(algo, options, tmp_path):

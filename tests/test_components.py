@@ -451,17 +451,57 @@ def test_bad_components_fail_in_one_line(options, message):
         RMARL("MlpPolicy", make_marl_env("simple_spread_v3"), **options)
 
 
-def test_the_recommended_configuration_is_one_named_option_set_in_python_and_yaml():
-    from sb3_rmarl.rmarl import RECOMMENDED_OPTIONS
+def test_robust_is_one_named_option_set_in_python_and_yaml():
+    from sb3_rmarl.rmarl import ROBUST_OPTIONS
     from sb3_rmarl.zoo.config import load_hyperparams
 
     robust = load_hyperparams("rmarl", "simple_spread_v3", variant="robust")
     assert robust == load_hyperparams("rmarl", "simple_spread_v3", variant="worst_case_clean_critic")
-    assert {key: robust[key] for key in RECOMMENDED_OPTIONS} == RECOMMENDED_OPTIONS
-    model = make_model(**RECOMMENDED_OPTIONS)
+    assert {key: robust[key] for key in ROBUST_OPTIONS} == ROBUST_OPTIONS
+
+
+@pytest.mark.parametrize("env_id", ["simple_spread_v3", "simple_speaker_listener_v4"])
+def test_the_recommended_configuration_is_what_the_zoo_trains_as_rmarl_recommended(env_id):
+    from sb3_rmarl.rmarl import recommended_options
+    from sb3_rmarl.zoo.config import load_hyperparams, model_kwargs, split_run_keys
+    from sb3_rmarl.zoo.robustness_plan import RECOMMENDED
+
+    hyperparams = load_hyperparams("rmarl", env_id, variant="recommended")
+    assert hyperparams == load_hyperparams("rmarl", env_id, variant=RECOMMENDED.partition(":")[2])  # the grid's
+    run, kwargs = split_run_keys(hyperparams)
+    zoo = model_kwargs(run, kwargs, make_marl_env(env_id, seed=0), env_id)
+    options = recommended_options(env_id)  # the YAML's radius is the one for the paper's d = 1
+    codes = options.pop("policy_kwargs", {}).get("one_hot_inputs")
+    assert (zoo.get("policy_kwargs") or {}).get("one_hot_inputs") == codes
+    assert (codes is not None) == (env_id == "simple_speaker_listener_v4")  # only the speaker's env has codes
+    assert {key: zoo[key] for key in options} == options
+    assert recommended_options(env_id, threat_radius=0.25)["perturbation_radius"] == 0.25
+
+    recommended = recommended_options(env_id, threat_radius=0.5)
+    policy_kwargs = {**TINY["policy_kwargs"], **recommended.pop("policy_kwargs", {})}
+    model = RMARL(
+        "MlpPolicy", make_marl_env(env_id, seed=0), seed=0, **{**TINY, **recommended, "policy_kwargs": policy_kwargs}
+    )
     assert model.opponent == CriticWorstCase(steps=5) and model.critic_data == CleanCriticData()
-    assert model.perturbation_sampling == PerturbationSampling(clean_prob=0.5)
+    assert model.perturbation_sampling == PerturbationSampling(clean_prob=0.75)
+    assert model.learning_rate == 0.001 and model.perturbation_radius == 0.5
+    assert model.policy.one_hot_inputs == (codes or {})
     assert model.active_gda_backend == "fused"
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (("simple_spread_v3", 0.0), "threat_radius must be a positive number, got 0.0"),
+        (("simple_spread_v3", "1"), "threat_radius must be a positive number"),
+        (("simple_sprad_v3", 1.0), "simple_sprad_v3"),
+    ],
+)
+def test_recommended_options_refuse_bad_input_in_one_line(args, message):
+    from sb3_rmarl.rmarl import recommended_options
+
+    with pytest.raises(ValueError, match=message):
+        recommended_options(*args)
 
 
 def test_every_component_has_a_yaml_variant():

@@ -15,6 +15,7 @@ from sb3_rmarl.zoo.robustness_matrix import (
 )
 from sb3_rmarl.zoo.robustness_plan import (
     BASE_ATTACKS,
+    RECOMMENDED,
     MatrixJob,
     MatrixSettings,
     grid_timing,
@@ -191,19 +192,19 @@ def test_the_committed_d_1_results_read_as_done_in_a_swept_grid():
 
 
 # ----- the report on a synthetic matrix -------------------------------------------------------------------
-VICTIMS = ["maddpg", "m3ddpg", "rmarl", "rmarl:robust"]
-CLEAN = {"maddpg": -50.0, "m3ddpg": -50.5, "rmarl": -70.0, "rmarl:robust": -51.0}
+VICTIMS = ["maddpg", "m3ddpg", "rmarl", RECOMMENDED]
+CLEAN = {"maddpg": -50.0, "m3ddpg": -50.5, "rmarl": -70.0, RECOMMENDED: -51.0}
 # each victim's worst attack: MADDPG and M3DDPG fall to the learned attacker, paper RMARL to PGD, the
 # recommended one to the gradient-free search at d = 1 only
 WORST = {
     ("maddpg", 0.5): ("learned", -90.0),
     ("m3ddpg", 0.5): ("learned", -92.0),
     ("rmarl", 0.5): ("pgd-critic", -100.0),
-    ("rmarl:robust", 0.5): ("learned", -70.0),
+    (RECOMMENDED, 0.5): ("learned", -70.0),
     ("maddpg", 1.0): ("learned", -130.0),
     ("m3ddpg", 1.0): ("learned", -132.0),
     ("rmarl", 1.0): ("pgd-critic", -160.0),
-    ("rmarl:robust", 1.0): ("search-critic", -150.0),
+    (RECOMMENDED, 1.0): ("search-critic", -150.0),
 }
 
 
@@ -228,7 +229,7 @@ def _synthetic_grid(output, radii=(0.5, 1.0)):
 def test_the_new_attacks_effect_and_the_gradient_masking_mark(tmp_path):
     settings = _synthetic_grid(tmp_path)
     rows = collect_results(tmp_path, [SPREAD], VICTIMS, settings, None)["1"]["deterministic"][SPREAD]
-    robust = rows["rmarl:robust"]
+    robust = rows[RECOMMENDED]
     assert robust["worst_base"]["attack"] == "pgd-critic" and robust["worst_base"]["mean"] == pytest.approx(-72.1)
     assert robust["worst_unseen"]["attack"] == "search-critic"
     assert robust["worst_lowered_by"] == pytest.approx(78.0)
@@ -255,24 +256,24 @@ def _references():
 
 def test_the_frontier_verdict_on_hand_made_rows():
     references = _references()
-    meets = frontier_verdict({**references, "rmarl:robust": _row(-51.0, -100.0, 0.02)}, 0.5)
+    meets = frontier_verdict({**references, RECOMMENDED: _row(-51.0, -100.0, 0.02)}, 0.5)
     assert meets["not_dominated"] and meets["beats_maddpg_worst_unseen"] and meets["gain"] and meets["meets"]
     assert meets["not_dominated_by"] == {"maddpg": True, "m3ddpg": True, "rmarl": True}
     # MADDPG's clean and worst unseen intervals both lie wholly above: dominated, at any radius
-    dominated = frontier_verdict({**references, "rmarl:robust": _row(-55.0, -125.0, 0.1)}, 1.0)
+    dominated = frontier_verdict({**references, RECOMMENDED: _row(-55.0, -125.0, 0.1)}, 1.0)
     assert dominated["not_dominated_by"]["maddpg"] is False and dominated["meets"] is False
     assert not dominated["gain_applies"] and "gain" not in dominated
     # overlapping intervals decide nothing: a better mean on both axes does not dominate
-    close = frontier_verdict({**references, "rmarl:robust": _row(-51.5, -121.0, 0.03, ci=2.0)}, 0.25)
+    close = frontier_verdict({**references, RECOMMENDED: _row(-51.5, -121.0, 0.03, ci=2.0)}, 0.25)
     assert close["not_dominated"] is True
     assert close["beats_maddpg_worst_unseen"] is False and close["meets"] is False  # not beyond the intervals
     # more than 5% clean cost fails (b), though the worst case is far better
-    costly = frontier_verdict({**references, "rmarl:robust": _row(-60.0, -80.0, 0.2)}, 0.5)
+    costly = frontier_verdict({**references, RECOMMENDED: _row(-60.0, -80.0, 0.2)}, 0.5)
     assert costly["not_dominated"] and costly["clean_cost_at_most_5pct"] is False and costly["meets"] is False
     # a reference still waiting leaves the verdict open; one that fails decides it
-    waiting = {**references, "m3ddpg": {"cells": {}}, "rmarl:robust": _row(-51.0, -100.0, 0.02)}
+    waiting = {**references, "m3ddpg": {"cells": {}}, RECOMMENDED: _row(-51.0, -100.0, 0.02)}
     assert frontier_verdict(waiting, 0.5)["meets"] is None
-    assert frontier_verdict({"rmarl:robust": _row(-51.0, -100.0, 0.2)}, 0.5)["meets"] is False
+    assert frontier_verdict({RECOMMENDED: _row(-51.0, -100.0, 0.2)}, 0.5)["meets"] is False
     assert frontier_verdict(references, 0.5) is None  # no recommended victim in the grid
 
 
@@ -280,15 +281,15 @@ def test_every_candidate_is_judged_by_the_recommended_configurations_bar():
     references = _references()
     cheap = _row(-51.0, -100.0, 0.02)  # meets the bar at d <= 0.5
     costly = _row(-60.0, -80.0, 0.2)  # a far better worst case at 20% clean cost: (b) fails
-    at_half = {**references, "rmarl:robust": costly, "rmarl:cheap": cheap, "rmarl:late": {"cells": {}}}
-    at_one = {**references, "rmarl:robust": costly, "rmarl:cheap": _row(-55.0, -125.0, 0.1)}
+    at_half = {**references, RECOMMENDED: costly, "rmarl:cheap": cheap, "rmarl:late": {"cells": {}}}
+    at_one = {**references, RECOMMENDED: costly, "rmarl:cheap": _row(-55.0, -125.0, 0.1)}
     results = {"0.5": {"deterministic": {SPREAD: at_half}}, "1": {"deterministic": {SPREAD: at_one}}}
     page = frontier_overview_markdown({"grid": results}).splitlines()
     start = page.index("## Every candidate against the same bar")
     table = [line for line in page[start:] if line.startswith("| rmarl")]
     # the references are judged by nobody; a candidate's own verdict is that of frontier_verdict(rows, d, victim)
     assert table == [
-        "| rmarl:robust | yes / no | yes / n/a | 1 of 2 |",  # at d = 1 the bar asks only (a)
+        f"| {RECOMMENDED} | yes / no | yes / n/a | 1 of 2 |",  # at d = 1 the bar asks only (a)
         "| rmarl:cheap | yes / yes | no / n/a | 1 of 2 |",  # MADDPG dominates it at d = 1
         "| rmarl:late | waiting / waiting | - | 0 of 2 (1 waiting) (1 not run) |",
     ]
@@ -333,8 +334,8 @@ def test_the_frontier_overview_over_grids_from_synthetic_matrices(tmp_path):
     assert lines[1].endswith("| yes | n/a (d > 0.5) | +2.0% +- 1.2% | yes |")
     # at 0.5 the recommended victim's worst case is 20 above MADDPG's at 2% clean cost; at 1 the search finds
     # -150 for it, and no victim's worst case is above MADDPG's -130
-    assert lines[2].startswith(f"| {SPREAD} | 0.5 | rmarl:robust | -70.1 +- 1.3 (learned attacker) | +2.0% +- 1.2% |")
-    assert lines[2].endswith("| rmarl:robust (a clearly better worst case at most 5% clean cost) |")
+    assert lines[2].startswith(f"| {SPREAD} | 0.5 | {RECOMMENDED} | -70.1 +- 1.3 (learned attacker) | +2.0% +- 1.2% |")
+    assert lines[2].endswith(f"| {RECOMMENDED} (a clearly better worst case at most 5% clean cost) |")
     assert lines[3].startswith(f"| {SPREAD} | 1 | maddpg | -130.1 +- 1.3 (learned attacker) | +0.0% | maddpg |")
     assert lines[3].endswith("| maddpg (no victim's worst case is clearly above its) |")
     # one section pair per test-action mode of the grids
@@ -346,7 +347,7 @@ def test_per_radius_tables_verdicts_and_the_frontier_from_a_synthetic_matrix(tmp
     results = collect_results(tmp_path, [SPREAD], VICTIMS, settings, None)
     report = matrix_markdown(results, settings)
     for heading in (
-        "## simple_spread_v3: the bar at every radius (rmarl:robust)",
+        f"## simple_spread_v3: the bar at every radius ({RECOMMENDED})",
         "## simple_spread_v3, d = 0.5 (mpe2 scale)",
         "## simple_spread_v3, d = 1 (mpe2 scale)",
         "## simple_spread_v3, d = 0.5: the new attacks against each victim's worst case over the base attacks",
@@ -355,7 +356,7 @@ def test_per_radius_tables_verdicts_and_the_frontier_from_a_synthetic_matrix(tmp
     verdicts = [line for line in report.splitlines() if line.startswith(("| 0.5 |", "| 1 |"))]
     # the clean cost's interval: Welch over two seeds 0.2 apart each (2 dof), 4.303 * sqrt(0.02 / 2 + 0.02 / 2),
     # as a share of MADDPG's 50.1
-    assert results["0.5"]["deterministic"][SPREAD]["rmarl:robust"]["clean_cost_ci95"] == pytest.approx(
+    assert results["0.5"]["deterministic"][SPREAD][RECOMMENDED]["clean_cost_ci95"] == pytest.approx(
         4.303 * 0.02**0.5 / 50.1
     )
     assert "clean_cost_ci95" not in results["0.5"]["deterministic"][SPREAD]["maddpg"]
@@ -363,9 +364,9 @@ def test_per_radius_tables_verdicts_and_the_frontier_from_a_synthetic_matrix(tmp
         "| 0.5 | yes | yes | yes | yes | yes | +2.0% +- 1.2% | yes | yes |",
         "| 1 | yes | yes | yes | yes | n/a (d > 0.5) | n/a (d > 0.5) | n/a (d > 0.5) | yes |",
     ]
-    robust = next(line for line in report.splitlines() if line.startswith("| rmarl:robust | -72.1 +- 1.3 (PGD"))
+    robust = next(line for line in report.splitlines() if line.startswith(f"| {RECOMMENDED} | -72.1 +- 1.3 (PGD"))
     # the strong PGD finds -70 (lowers nothing), the search -150 (78 below the base worst)
-    assert robust.startswith("| rmarl:robust | -72.1 +- 1.3 (PGD critic) | -70.1 (0.0) | -150.1 (78.0) |")
+    assert robust.startswith(f"| {RECOMMENDED} | -72.1 +- 1.3 (PGD critic) | -70.1 (0.0) | -150.1 (78.0) |")
     assert robust.endswith("| -150.1 +- 1.3 (search critic) | 78.0 | yes (PGD critic: -72.1 +- 1.3) |")
     path = plot_frontier({key: by_mode["deterministic"] for key, by_mode in results.items()}, tmp_path / "f.png")
     assert path.read_bytes()[:4] == b"\x89PNG"
@@ -453,14 +454,15 @@ def test_the_wall_time_table_sums_what_the_finished_jobs_recorded(tmp_path):
 def test_report_only_writes_the_report_of_the_finished_jobs_and_runs_nothing(tmp_path, capsys):
     _synthetic_grid(tmp_path, radii=(0.5,))
     # every training is missing: a grid that ran anything would train for minutes and write its train.json
-    argv = ["robustness", "--envs", SPREAD, "--victims", *VICTIMS, "--seeds", "0", "1", "--radii", "0.5"]
+    victims = [*VICTIMS, "rmarl:robust"]
+    argv = ["robustness", "--envs", SPREAD, "--victims", *victims, "--seeds", "0", "1", "--radii", "0.5"]
     assert main([*argv, "-o", str(tmp_path), "--report-only", "--no-progress"]) == 0
     assert "--report-only runs none" in capsys.readouterr().out
     assert not list(tmp_path.glob("runs/*/*/train.json"))
     matrix = json.loads((tmp_path / "matrix.json").read_text())
-    assert list(matrix["victims"]) == VICTIMS and "missing" in matrix["jobs"].values()
+    assert list(matrix["victims"]) == victims and "missing" in matrix["jobs"].values()
     report = (tmp_path / "matrix.md").read_text()
     assert "| maddpg | -50.1 +- 1.3 | -65.1 +- 1.3 |" in report  # the finished tests, over both seeds
     # rmarl:robust reads the runs of the variant it names (worst_case_clean_critic): none here, so it waits
-    assert "| rmarl:robust | waiting | waiting |" in report and "| 0.5 | waiting |" in report
+    assert "| rmarl:robust | waiting | waiting |" in report
     assert "| train rmarl | 0 / 2 | - | 0.00 |" in report

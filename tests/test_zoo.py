@@ -240,11 +240,12 @@ def test_main_job_runs_end_to_end_at_a_tiny_budget(tmp_path):
 
 
 def test_the_main_job_trains_the_recommended_configuration_and_states_its_verdict_honestly():
-    from sb3_rmarl.rmarl import RECOMMENDED_OPTIONS
+    from sb3_rmarl.rmarl import recommended_options
     from sb3_rmarl.zoo import demo
 
     settings = demo.model_settings("rmarl")
-    assert {key: settings[key] for key in RECOMMENDED_OPTIONS} == RECOMMENDED_OPTIONS
+    recommended = recommended_options(demo.ENV_ID)  # the demo's env declares no codes: no policy_kwargs to decode
+    assert {key: settings[key] for key in recommended} == recommended
     assert demo.model_settings("maddpg")["batch_size"] == settings["batch_size"]  # the same budget for both
 
     def rows(robust_worst, robust_clean, robust_noise):

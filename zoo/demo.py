@@ -3,16 +3,16 @@
     python -m sb3_rmarl.zoo.demo [--timesteps 250000] [--test-episodes 200] [--seed 0] [-j 2]
 
 On cooperative navigation (``simple_spread_v3``, the batched env) it trains MADDPG and RMARL's recommended
-robust configuration (``sb3_rmarl.rmarl.RECOMMENDED_OPTIONS``) side by side, one process each, at the paper's
-budget of 250k steps with the paper's networks, optimiser and radius d = 1; to fit the time, updates use a
-quarter of the paper's batch and half its GDA steps (``DEMO_SETTINGS``). Both models are saved and reloaded
-(pickle-free checkpoints), then tested on the same seeded episodes clean and under perturbations of radius 1:
-the paper's truncated-normal noise, uniform noise, PGD on the victim's actions, a gradient-free random search
-on the victim's actions, PGD on the victim's own critic and RMARL's learned adversary chi*. The table gives a
-random policy's score, each model's reward under each attack, its worst case over the attacks it never
-trained against (RMARL's configuration trains against PGD on its own critics and against its own chi*, so
-those two do not count for it), the clean cost against MADDPG and a one-line verdict. Everything is saved
-under ``logs/demo/``; the paper-budget grids over seeds are in docs/results/.
+robust configuration (``sb3_rmarl.rmarl.recommended_options``, the zoo's ``rmarl:recommended``) side by side,
+one process each, at the paper's budget of 250k steps with the paper's networks and radius d = 1; to fit the
+time, updates use a quarter of the paper's batch and half its GDA steps (``DEMO_SETTINGS``). Both models are
+saved and reloaded (pickle-free checkpoints), then tested on the same seeded episodes clean and under
+perturbations of radius 1: the paper's truncated-normal noise, uniform noise, PGD on the victim's actions, a
+gradient-free random search on the victim's actions, PGD on the victim's own critic and RMARL's learned
+adversary chi*. The table gives a random policy's score, each model's reward under each attack, its worst case
+over the attacks it never trained against (RMARL's configuration trains against PGD on its own critics and
+against its own chi*, so those two do not count for it), the clean cost against MADDPG and a one-line verdict.
+Everything is saved under ``logs/demo/``; the paper-budget grids over seeds are in docs/results/.
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ ATTACKS: dict[str, tuple[str, tuple[str, ...]]] = {
 
 def model_settings(algo: str) -> dict[str, Any]:
     """The zoo's hyperparameters of ``algo`` on the scenario (the paper's), with the demo's changes."""
-    variant = "robust" if algo == "rmarl" else None
+    variant = "recommended" if algo == "rmarl" else None
     run, kwargs = split_run_keys(load_hyperparams(algo, ENV_ID, variant=variant))
     kwargs.update(DEMO_SETTINGS)
     if algo == "rmarl":

@@ -72,7 +72,8 @@ GRADIENT_ATTACKS = ("pgd-critic", "pgd-critic-strong", "pgd-action")
 # an attacker fitted to the sampled victim is an attack of the sampled tests only
 SAMPLED_ONLY_ATTACKS = ("learned-sampled",)
 REFERENCE_RMARL = "rmarl"  # the paper-faithful RMARL whose chi* the transfer attack uses
-RECOMMENDED = "rmarl:robust"  # the configuration the bar is about (sb3_rmarl.rmarl.RECOMMENDED_OPTIONS)
+# the configuration the bar is about: the YAML's `recommended` (sb3_rmarl.rmarl.recommended_options)
+RECOMMENDED = "rmarl:robust_decoded_low_lr_mostly_clean"
 DOMINANCE_REFERENCES = ("maddpg", "m3ddpg", REFERENCE_RMARL)
 GAIN_MAX_RADIUS = 0.5  # at these radii and below the bar also asks for a gain over MADDPG's worst case
 PAPER_RADIUS = 1.0  # the paper's d: job names without a radius tag are at this radius

@@ -1,7 +1,7 @@
 """RMARL: robust MARL under adversarial state perturbations (Algorithm 1), with its training components."""
 
 from sb3_rmarl.rmarl.components import (
-    RECOMMENDED_OPTIONS,
+    ROBUST_OPTIONS,
     AdversaryPopulation,
     CleanCriticData,
     CriticWorstCase,
@@ -12,12 +12,13 @@ from sb3_rmarl.rmarl.components import (
     make_component,
 )
 from sb3_rmarl.rmarl.policies import RMARLPolicy
+from sb3_rmarl.rmarl.recommended import recommended_options
 from sb3_rmarl.rmarl.rmarl import GDA_MODES, RMARL, load_adversary
 
 __all__ = [
     "GDA_MODES",
-    "RECOMMENDED_OPTIONS",
     "RMARL",
+    "ROBUST_OPTIONS",
     "AdversaryPopulation",
     "CleanCriticData",
     "CriticWorstCase",
@@ -28,4 +29,5 @@ __all__ = [
     "Smoothness",
     "load_adversary",
     "make_component",
+    "recommended_options",
 ]

@@ -43,11 +43,10 @@ from sb3_rmarl.common.buffers import agent_mean
 from sb3_rmarl.common.validation import check_bool, check_integer, check_number, check_probability
 from sb3_rmarl.perturbations.base import sample_truncated_normal
 
-# The recommended robust configuration: the actors train against the per-sample worst case on their critics on
-# half the samples, and the critics learn from clean rollouts and targets. Chosen on the robustness matrices
-# (results/robustness/, docs/results/), which say on which scenarios it meets the bar and on which it does not.
-# YAML variant `robust` (= `worst_case_clean_critic`).
-RECOMMENDED_OPTIONS: dict[str, Any] = {
+# ``rmarl:robust`` (= ``worst_case_clean_critic``): the actors train against the per-sample worst case on their
+# critics on half the samples, and the critics learn from clean rollouts and targets. The recommended
+# configuration (:func:`sb3_rmarl.rmarl.recommended.recommended_options`) starts from it.
+ROBUST_OPTIONS: dict[str, Any] = {
     "opponent": {"name": "critic_worst_case", "steps": 5},
     "perturbation_sampling": {"clean_prob": 0.5},
     "critic_data": {"name": "clean"},

@@ -146,7 +146,7 @@ variants:
     opponent: {name: critic_worst_case, steps: 5}
     perturbation_sampling: {clean_prob: 0.5}
     critic_data: {name: clean}
-  # The recommended robust configuration (sb3_rmarl.rmarl.RECOMMENDED_OPTIONS; the robustness pages of docs/results/)
+  # sb3_rmarl.rmarl.ROBUST_OPTIONS; the configuration the recommended one starts from
   robust: *robust
   # robust trained inside half the threat's ball: in the robustness grid, its training at d is robust's at d / 2
   # (one training, shared), so it shows what a user gets who trains at half the radius they fear
@@ -190,6 +190,9 @@ variants:
     decode_one_hot: true
     learning_rate: 0.001
     perturbation_sampling: {clean_prob: 0.75}
+  # The recommended configuration (sb3_rmarl.rmarl.recommended_options; judged on the robustness pages of
+  # docs/results/ against every other candidate)
+  recommended: *decoded_low_lr_mostly_clean
   # robust_decoded_low_lr_mostly_clean trained inside half the threat's ball (as robust_half_radius: in the
   # robustness grid its training at d is that one's at d / 2, shared): does the smaller ball buy back the clean cost
   # that the full one takes at d = 0.5, and how much of the worst case does it give up?
