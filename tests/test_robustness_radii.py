@@ -391,6 +391,29 @@ def test_a_waiting_cell_is_never_a_result(tmp_path):
     assert plot_frontier(nothing, tmp_path / "none.png") is None and not (tmp_path / "none.png").exists()
 
 
+def test_a_victim_never_run_at_a_radius_is_not_run_there_not_waiting(tmp_path):
+    settings = _synthetic_grid(tmp_path)
+    for job in plan_matrix([SPREAD], [RECOMMENDED], [0, 1], radii=[0.5]):
+        if job.kind == "test" and job.radius == 0.5:
+            job.result_path(tmp_path).unlink(missing_ok=True)
+    MatrixJob("test", SPREAD, "m3ddpg", 1, "search-action", radius=0.5).result_path(tmp_path).unlink()
+    results = collect_results(tmp_path, [SPREAD], VICTIMS, settings, None)
+    rows = results["0.5"]["deterministic"][SPREAD]
+    # no test of the recommended victim at d = 0.5 finished: not run; M3DDPG's seed 1 misses one attack: waiting
+    assert rows[RECOMMENDED]["not_run"] is True and rows[RECOMMENDED]["cells"] == {}
+    assert "not_run" not in rows["m3ddpg"] and rows["m3ddpg"]["waiting"] == {"search-action": 1}
+    assert "not_run" not in results["1"]["deterministic"][SPREAD][RECOMMENDED]
+    assert threat_pick(rows)["waiting"] == ["m3ddpg"]  # the pick so far names only what is on its way
+    assert frontier_verdict(rows, 0.5) is None
+    page = frontier_overview_markdown({"grid": results}).splitlines()
+    start = page.index("## Every candidate against the same bar")
+    assert f"| {RECOMMENDED} | - | yes / n/a | 1 of 2 (1 not run) |" in page[start:]
+    assert not any(line.startswith(f"| {SPREAD} | 0.5 | -") for line in page)  # no bar row without its victim
+    # the frontier still draws the measured radius
+    by_radius = {key: by_mode["deterministic"] for key, by_mode in results.items()}
+    assert plot_frontier(by_radius, tmp_path / "f.png").is_file()
+
+
 def _results_pages():
     spec = importlib.util.spec_from_file_location("results_pages", ROOT / "scripts" / "results_pages.py")
     results_pages = importlib.util.module_from_spec(spec)

@@ -131,8 +131,8 @@ def _candidates_markdown(points: list[tuple[str, str, float, dict[str, Any]]], m
         f"## Every candidate against the same bar{mode_text}",
         "",
         "Per victim (MADDPG, M3DDPG and paper-RMARL are the references), (a) / (b) of the bar above at each "
-        "scenario and radius; '-' where the victim is not in that grid. The last column counts the points where it "
-        "meets the whole bar.",
+        "scenario and radius; '-' where the victim has no finished test there (not in that grid, or not run at that "
+        "radius). The last column counts the points where it meets the whole bar.",
         "",
         "| victim | " + " | ".join(header) + " | meets the bar |",
         "|---" * (len(header) + 2) + "|",
@@ -511,7 +511,7 @@ def plot_matrix(summary: dict[str, Any], path: Path, actions: str = "determinist
 def plot_frontier(by_radius: dict[str, dict[str, Any]], path: Path, actions: str = "deterministic") -> Path | None:
     """The clean-vs-worst-case frontier, one panel per scenario: x the clean team reward, y the worst unseen
     team reward, one point per victim and radius with 95% CI bars over seeds, each victim's radii joined and
-    labelled with d; victims and radii still waiting are named under the panel. ``None`` (no file) while no
+    labelled with d; victims and radii still waiting are named under the panel (not those never run). ``None`` (no file) while no
     point is measured.
 
     :param by_radius: radius key -> :func:`collect_matrix`'s summary (one test-action mode).
@@ -527,10 +527,10 @@ def plot_frontier(by_radius: dict[str, dict[str, Any]], path: Path, actions: str
         for env_id, rows in by_radius[key].items():
             for victim, row in rows.items():
                 point = frontier_point(row)
-                if point is None:
-                    waiting[env_id].append(f"{victim} d={key}")
-                else:
+                if point is not None:
                     points[env_id][victim].append((float(key), *point))
+                elif not row.get("not_run"):
+                    waiting[env_id].append(f"{victim} d={key}")
     if not any(series for by_victim in points.values() for series in by_victim.values()):
         return None
     plt = _pyplot()

@@ -49,7 +49,9 @@ def collect_matrix(
     each new attack lowers the latter, the gradient-masking mark and the clean cost against MADDPG.
 
     A cell is a result once every seed has finished it; the others are listed in the row's ``waiting``
-    (attack -> seeds finished), and what needs them (a worst case, a verdict) is left out.
+    (attack -> seeds finished), and what needs them (a worst case, a verdict) is left out. A victim none of
+    whose tests has finished at ``radius`` is marked ``not_run``: a report may name victims that no grid
+    planned at every radius, and those must not read as results on their way.
 
     :param aliases: victim -> the victim whose runs it uses (:func:`run_victims`); default: its own.
     :param trainings: victim -> the training it shares (:func:`shared_trainings`).
@@ -86,6 +88,8 @@ def collect_matrix(
             row: dict[str, Any] = {"cells": cells}
             if waiting:
                 row["waiting"] = waiting
+                if not cells and not any(waiting.values()):
+                    row["not_run"] = True
             _worst_cases(row, attacks)
             probe = victim_test(env_id, run_victim, 0, "message-zeroed", actions, radius, trainings)
             message = _message_use(output, env_id, probe, seeds, row)
@@ -292,7 +296,7 @@ def frontier_verdict(rows: dict[str, Any], radius: float, victim: str = RECOMMEN
     Each criterion is ``True`` or ``False`` once decided (a criterion that fails on what is measured fails),
     ``None`` while a row it needs is waiting or absent from the grid (``absent``); ``meets`` is both.
     """
-    if victim not in rows:
+    if victim not in rows or rows[victim].get("not_run"):
         return None
     own = frontier_point(rows[victim])
     absent = [reference for reference in DOMINANCE_REFERENCES if reference not in rows]
@@ -358,12 +362,14 @@ def threat_pick(rows: dict[str, Any]) -> dict[str, Any] | None:
 
     each with its worst unseen cell, its clean cost and whether that worst case is clearly above MADDPG's
     (:func:`clearly_better`); ``waiting``: the victims whose clean or worst unseen cell still waits, left out (a
-    pick so far, which one of them may beat). ``None`` while MADDPG is not a victim or waits itself.
+    pick so far, which one of them may beat); victims ``not_run`` at this radius are left out unnamed. ``None``
+    while MADDPG is not a victim or waits itself.
     """
-    waiting = [name for name, row in rows.items() if frontier_point(row) is None or "clean_cost" not in row]
-    if "maddpg" not in rows or "maddpg" in waiting:
+    unmeasured = [name for name, row in rows.items() if frontier_point(row) is None or "clean_cost" not in row]
+    if "maddpg" not in rows or "maddpg" in unmeasured:
         return None
-    rows = {name: row for name, row in rows.items() if name not in waiting}
+    waiting = [name for name in unmeasured if not rows[name].get("not_run")]
+    rows = {name: row for name, row in rows.items() if name not in unmeasured}
     maddpg_worst = rows["maddpg"]["worst_unseen"]
 
     def best(victims: list[str]) -> dict[str, Any]:
