@@ -1,0 +1,22 @@
+algo: rmarl
+command: train
+device: auto
+env: simple_push_v3
+env_kwargs: null
+eval_episodes: 20
+eval_freq: 0
+folder: /work/floor
+hyperparams:
+- perturbation_radius:0.0
+n_timesteps: -1
+progress: false
+resume: null
+save_freq: 0
+seed: 0
+tensorboard: false
+threads: 1
+train_perturbation: none
+trained_agent: null
+variant: robust_decoded_low_lr_mostly_clean
+verbose: 0
+yaml_file: null
