@@ -511,8 +511,8 @@ def plot_matrix(summary: dict[str, Any], path: Path, actions: str = "determinist
 def plot_frontier(by_radius: dict[str, dict[str, Any]], path: Path, actions: str = "deterministic") -> Path | None:
     """The clean-vs-worst-case frontier, one panel per scenario: x the clean team reward, y the worst unseen
     team reward, one point per victim and radius with 95% CI bars over seeds, each victim's radii joined and
-    labelled with d; victims and radii still waiting are named under the panel (not those never run). ``None`` (no file) while no
-    point is measured.
+    labelled with d; victims and radii still waiting are named under the panel (not those never run). ``None``
+    (no file) while no point is measured.
 
     :param by_radius: radius key -> :func:`collect_matrix`'s summary (one test-action mode).
     """
