@@ -408,7 +408,12 @@ def test_a_victim_never_run_at_a_radius_is_not_run_there_not_waiting(tmp_path):
     page = frontier_overview_markdown({"grid": results}).splitlines()
     start = page.index("## Every candidate against the same bar")
     assert f"| {RECOMMENDED} | - | yes / n/a | 1 of 2 (1 not run) |" in page[start:]
-    assert not any(line.startswith(f"| {SPREAD} | 0.5 | -") for line in page)  # no bar row without its victim
+    bar = page[
+        page.index(f"## The bar per scenario and radius ({RECOMMENDED})") : page.index(
+            "## What to pick at each threat radius"
+        )
+    ]
+    assert [line.split(" | ")[1] for line in bar if line.startswith(f"| {SPREAD} |")] == ["1"]  # no row for d = 0.5
     # the frontier still draws the measured radius
     by_radius = {key: by_mode["deterministic"] for key, by_mode in results.items()}
     assert plot_frontier(by_radius, tmp_path / "f.png").is_file()

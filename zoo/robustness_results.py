@@ -50,8 +50,8 @@ def collect_matrix(
 
     A cell is a result once every seed has finished it; the others are listed in the row's ``waiting``
     (attack -> seeds finished), and what needs them (a worst case, a verdict) is left out. A victim none of
-    whose tests has finished at ``radius`` is marked ``not_run``: a report may name victims that no grid
-    planned at every radius, and those must not read as results on their way.
+    whose tests has finished at ``radius`` (never planned there, or not started yet) is marked ``not_run``: a
+    report may name victims that no grid planned at every radius, and those must not read as results on their way.
 
     :param aliases: victim -> the victim whose runs it uses (:func:`run_victims`); default: its own.
     :param trainings: victim -> the training it shares (:func:`shared_trainings`).
