@@ -130,3 +130,10 @@ def test_the_message_use_table_from_a_synthetic_grid(tmp_path):
     assert "| maddpg | 1 | -30.5 +- 6.4 | waiting | waiting | waiting |" in matrix_markdown(
         collect_results(tmp_path, [LISTENER], victims, settings, None), settings
     )
+    # a victim with no finished test at a radius is not run there: no row, not a row of "waiting"
+    for path in tmp_path.glob("tests/*/rmarl-robust_s*@*.json"):  # d = 1 keeps the first grids' names
+        path.unlink()
+    unrun = collect_results(tmp_path, [LISTENER], victims, settings, None)
+    assert unrun["1"]["deterministic"][LISTENER]["rmarl:robust"]["not_run"] is True
+    report = matrix_markdown(unrun, settings)
+    assert "| rmarl:robust | 0.5 |" in report and "| rmarl:robust | 1 |" not in report

@@ -222,7 +222,8 @@ def matrix_markdown(
 
 
 def _message_markdown(env_id: str, rows_by_radius: dict[str, dict[str, Any]], actions: str) -> list[str]:
-    """Does each victim use the message, and what of its value does the worst unseen attack leave?"""
+    """Does each victim use the message, and what of its value does the worst unseen attack leave? A victim not
+    run at a radius has no row there."""
     uses = [row.get("message_use") for rows in rows_by_radius.values() for row in rows.values()]
     if not any(use is not None and not use.get("waiting") for use in uses):
         return []  # no probe has run yet (a grid made before them shows no table)
@@ -242,7 +243,7 @@ def _message_markdown(env_id: str, rows_by_radius: dict[str, dict[str, Any]], ac
     for key, rows in rows_by_radius.items():
         for victim, row in rows.items():
             use = row.get("message_use")
-            if use is None:
+            if use is None or row.get("not_run"):
                 continue
             clean = _format(row["cells"].get("clean"))
             worst = _worst_text(row.get("worst_unseen"))
