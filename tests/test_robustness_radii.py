@@ -26,6 +26,7 @@ from sb3_rmarl.zoo.robustness_plan import (
 )
 from sb3_rmarl.zoo.robustness_report import (
     frontier_overview_markdown,
+    frontier_zoom,
     matrix_markdown,
     plot_frontier,
 )
@@ -389,6 +390,36 @@ def test_a_waiting_cell_is_never_a_result(tmp_path):
     assert plot_frontier(by_radius, tmp_path / "f.png").is_file()
     nothing = {"1": {SPREAD: {"maddpg": {"cells": {}}}}}
     assert plot_frontier(nothing, tmp_path / "none.png") is None and not (tmp_path / "none.png").exists()
+
+
+def test_the_frontier_zooms_on_the_victims_near_the_best_clean_reward(tmp_path):
+    def cell(mean, ci95=None):
+        return {"mean": mean, "ci95": ci95}
+
+    near = {
+        "maddpg": [(0.5, cell(-10.0, 0.2), cell(-30.0, 1.0)), (1.0, cell(-10.0, 0.2), cell(-45.0, 2.0))],
+        "rmarl:robust": [(0.5, cell(-11.0, 0.5), cell(-25.0, 1.0))],
+    }
+    # every point within 15% of the best clean reward: one panel says it all
+    assert frontier_zoom(near) is None
+    far = {**near, "rmarl": [(0.5, cell(-20.0, 5.0), cell(-41.0, 9.0)), (1.0, cell(-29.0, 4.0), cell(-55.0))]}
+    (x_low, x_high), (y_low, y_high) = frontier_zoom(far)
+    # the means kept: x from -11 to -10, y from -45 to -25, each with a tenth of its span on either side
+    assert (x_low, x_high) == pytest.approx((-11.1, -9.9))
+    assert (y_low, y_high) == pytest.approx((-47.0, -23.0))
+    assert frontier_zoom(far, max_cost=2.0) is None  # a wider window holds paper-RMARL too
+    by_radius = {
+        key: {
+            SPREAD: {
+                victim: {"cells": {"clean": c}, "worst_unseen": w}
+                for victim, series in far.items()
+                for radius, c, w in series
+                if radius == float(key)
+            }
+        }
+        for key in ("0.5", "1")
+    }
+    assert plot_frontier(by_radius, tmp_path / "f.png").read_bytes()[:4] == b"\x89PNG"
 
 
 def test_a_victim_never_run_at_a_radius_is_not_run_there_not_waiting(tmp_path):

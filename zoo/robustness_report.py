@@ -509,11 +509,46 @@ def plot_matrix(summary: dict[str, Any], path: Path, actions: str = "determinist
     return save_figure(figure, path)
 
 
+# the zoomed panel shows the victims within this share of the best clean reward: the bar's clean cost
+# (MAX_CLEAN_COST) with room on either side, so a point just past the bar is still in the picture
+FRONTIER_ZOOM_COST = 3 * MAX_CLEAN_COST
+
+
+def frontier_zoom(
+    series: dict[str, list[tuple[float, dict, dict]]], max_cost: float = FRONTIER_ZOOM_COST
+) -> tuple[tuple[float, float], tuple[float, float]] | None:
+    """The (x, y) limits of a panel that shows only the points whose clean mean lies within ``max_cost`` of
+    the best one (``|best| * max_cost`` below it): their means with a margin of a tenth of their span (wider
+    CI bars run off the panel); ``None`` where every point does already (a second panel would repeat the
+    first).
+
+    :param series: victim -> its ``(radius, clean cell, worst unseen cell)`` points, as :func:`plot_frontier`
+        draws them.
+    """
+    points = [(clean, worst) for victim_points in series.values() for _, clean, worst in victim_points]
+    if not points:
+        return None
+    best = max(clean["mean"] for clean, _ in points)
+    floor = best - abs(best) * max_cost
+    inside = [(clean, worst) for clean, worst in points if clean["mean"] >= floor]
+    if len(inside) == len(points):
+        return None
+
+    def span(means: list[float]) -> tuple[float, float]:
+        low, high = min(means), max(means)
+        margin = 0.1 * (high - low) or 0.05 * max(abs(high), 1.0)
+        return low - margin, high + margin
+
+    return span([clean["mean"] for clean, _ in inside]), span([worst["mean"] for _, worst in inside])
+
+
 def plot_frontier(by_radius: dict[str, dict[str, Any]], path: Path, actions: str = "deterministic") -> Path | None:
-    """The clean-vs-worst-case frontier, one panel per scenario: x the clean team reward, y the worst unseen
-    team reward, one point per victim and radius with 95% CI bars over seeds, each victim's radii joined and
-    labelled with d; victims and radii still waiting are named under the panel (not those never run). ``None``
-    (no file) while no point is measured.
+    """The clean-vs-worst-case frontier, one row of panels per scenario: x the clean team reward, y the worst
+    unseen team reward, one point per victim and radius with 95% CI bars over seeds, each victim's radii
+    joined and labelled with d; victims and radii still waiting are named under the panel (not those never
+    run). Where some victims give up much more clean reward than the rest, a second panel zooms on those
+    within :data:`FRONTIER_ZOOM_COST` of the best clean reward (:func:`frontier_zoom`). ``None`` (no file)
+    while no point is measured.
 
     :param by_radius: radius key -> :func:`collect_matrix`'s summary (one test-action mode).
     """
@@ -535,25 +570,44 @@ def plot_frontier(by_radius: dict[str, dict[str, Any]], path: Path, actions: str
     if not any(series for by_victim in points.values() for series in by_victim.values()):
         return None
     plt = _pyplot()
-    figure, axes = plt.subplots(len(env_ids), 1, figsize=(8, 6 * len(env_ids)), squeeze=False)
-    for axis, env_id in zip(axes[:, 0], env_ids):
-        for victim, series in points[env_id].items():
-            if not series:
-                continue
-            x = [clean["mean"] for _, clean, _ in series]
-            y = [worst["mean"] for _, _, worst in series]
-            xerr = [clean.get("ci95") or 0.0 for _, clean, _ in series]
-            yerr = [worst.get("ci95") or 0.0 for _, _, worst in series]
-            (line,) = axis.plot(x, y, marker="o", label=victim)
-            axis.errorbar(x, y, xerr=xerr, yerr=yerr, fmt="none", ecolor=line.get_color(), capsize=3, alpha=0.6)
-            for radius, x_value, y_value in zip((radius for radius, _, _ in series), x, y):
-                axis.annotate(
-                    f"d={radius:g}", (x_value, y_value), textcoords="offset points", xytext=(4, 4), fontsize=7
-                )
+    zooms = {env_id: frontier_zoom(points[env_id]) for env_id in env_ids}
+    # tab20's dark shades first (tab10's colours), then its light ones: more victims than ten keep their own
+    palette = [plt.cm.tab20(index) for index in [*range(0, 20, 2), *range(1, 20, 2)]]
+    columns = 2 if any(zoom is not None for zoom in zooms.values()) else 1
+    figure, axes = plt.subplots(len(env_ids), columns, figsize=(8 * columns, 6 * len(env_ids)), squeeze=False)
+    for row_axes, env_id in zip(axes, env_ids):
         title = f"{env_id}: clean vs worst unseen reward ({actions} test actions)"
-        axis.set(xlabel="clean team reward (mpe2 scale)", ylabel="worst unseen team reward (mpe2 scale)", title=title)
+        colours = {victim: palette[index % len(palette)] for index, victim in enumerate(points[env_id])}
+        _draw_frontier(row_axes[0], points[env_id], colours, title)
         if waiting[env_id]:
             note = "waiting: " + ", ".join(waiting[env_id])
-            axis.text(0.0, -0.12, note, transform=axis.transAxes, fontsize=7, va="top", wrap=True)
-        axis.legend(fontsize=8)
+            row_axes[0].text(0.0, -0.12, note, transform=row_axes[0].transAxes, fontsize=7, va="top", wrap=True)
+        if columns == 2:
+            zoom = zooms[env_id]
+            if zoom is None:
+                row_axes[1].set_axis_off()
+                continue
+            cost = f"within {FRONTIER_ZOOM_COST:.0%} of the best clean reward"
+            # the colours are the first panel's, whose legend names them: a second one would hide points
+            _draw_frontier(row_axes[1], points[env_id], colours, f"{env_id}: zoom on the victims {cost}", legend=False)
+            row_axes[1].set(xlim=zoom[0], ylim=zoom[1])
     return save_figure(figure, path)
+
+
+def _draw_frontier(
+    axis, series: dict[str, list[tuple[float, dict, dict]]], colours: dict[str, Any], title: str, legend: bool = True
+) -> None:
+    for victim, victim_points in series.items():
+        if not victim_points:
+            continue
+        x = [clean["mean"] for _, clean, _ in victim_points]
+        y = [worst["mean"] for _, _, worst in victim_points]
+        xerr = [clean.get("ci95") or 0.0 for _, clean, _ in victim_points]
+        yerr = [worst.get("ci95") or 0.0 for _, _, worst in victim_points]
+        axis.plot(x, y, marker="o", label=victim, color=colours[victim])
+        axis.errorbar(x, y, xerr=xerr, yerr=yerr, fmt="none", ecolor=colours[victim], capsize=3, alpha=0.6)
+        for radius, x_value, y_value in zip((radius for radius, _, _ in victim_points), x, y):
+            axis.annotate(f"d={radius:g}", (x_value, y_value), textcoords="offset points", xytext=(4, 4), fontsize=7)
+    axis.set(xlabel="clean team reward (mpe2 scale)", ylabel="worst unseen team reward (mpe2 scale)", title=title)
+    if legend:
+        axis.legend(fontsize=8)
