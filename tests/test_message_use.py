@@ -123,13 +123,19 @@ def test_the_message_use_table_from_a_synthetic_grid(tmp_path):
         "| rmarl:robust | 1 | -30.5 +- 6.4 | -60.5 +- 6.4 | 30.0 +- 0.0 | yes | -70.5 +- 6.4 (learned attacker)"
         in report
     )
+    assert "| -45.5 +- 6.4 (learned attacker) | 15.0 +- 0.0 | yes | 30.0 30.0 |" in report  # the value per seed
+    # along the radius: MADDPG keeps the message's value under its worst attack, rmarl:robust loses it
+    assert "| victim | d = 0.5 | d = 1 | uses it at | keeps it at |" in report
+    assert "| maddpg | uses, keeps | uses, keeps | 0.5, 1 | 0.5, 1 |" in report
+    assert "| rmarl:robust | uses, loses it under attack | uses, loses it under attack | 0.5, 1 | none |" in report
     # a probe still running is waiting, never a result
     MatrixJob("test", LISTENER, "maddpg", 1, "message-zeroed").result_path(tmp_path).unlink()
     waiting = collect_results(tmp_path, [LISTENER], victims, settings, None)["1"]["deterministic"][LISTENER]
     assert waiting["maddpg"]["message_use"] == {"waiting": True}
-    assert "| maddpg | 1 | -30.5 +- 6.4 | waiting | waiting | waiting |" in matrix_markdown(
-        collect_results(tmp_path, [LISTENER], victims, settings, None), settings
-    )
+    report = matrix_markdown(collect_results(tmp_path, [LISTENER], victims, settings, None), settings)
+    assert "| maddpg | 1 | -30.5 +- 6.4 | waiting | waiting | waiting |" in report
+    # MADDPG is trained once: its one probe is waiting at both radii
+    assert "| maddpg | waiting | waiting | none | none |" in report
     # a victim with no finished test at a radius is not run there: no row, not a row of "waiting"
     for path in tmp_path.glob("tests/*/rmarl-robust_s*@*.json"):  # d = 1 keeps the first grids' names
         path.unlink()
@@ -137,3 +143,4 @@ def test_the_message_use_table_from_a_synthetic_grid(tmp_path):
     assert unrun["1"]["deterministic"][LISTENER]["rmarl:robust"]["not_run"] is True
     report = matrix_markdown(unrun, settings)
     assert "| rmarl:robust | 0.5 |" in report and "| rmarl:robust | 1 |" not in report
+    assert "| rmarl:robust | uses, loses it under attack | - | 0.5 | none |" in report

@@ -234,11 +234,12 @@ def _message_markdown(env_id: str, rows_by_radius: dict[str, dict[str, Any]], ac
         "clean, per victim and radius (a radius-free victim's training is one: the same numbers at every radius). "
         "Message value = clean minus zeroed, paired over seeds [95% CI]; 'uses it': that interval lies above zero. "
         "Left under attack = worst unseen minus zeroed: above zero, the worst attack inside the ball leaves some of "
-        "the message's value ('keeps it'); at or below, the attack is as bad as having no message.",
+        "the message's value ('keeps it'); at or below, the attack is as bad as having no message. The value per "
+        "seed shows the seeds that learned to use it (outcomes that split over seeds widen the interval).",
         "",
         "| victim | d | clean | message zeroed | message value | uses it | worst unseen | left under attack "
-        "| keeps it |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| keeps it | message value per seed |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for key, rows in rows_by_radius.items():
         for victim, row in rows.items():
@@ -249,7 +250,8 @@ def _message_markdown(env_id: str, rows_by_radius: dict[str, dict[str, Any]], ac
             worst = _worst_text(row.get("worst_unseen"))
             if use.get("waiting"):
                 lines.append(
-                    f"| {victim} | {key} | {clean} | waiting | waiting | waiting | {worst} | waiting | waiting |"
+                    f"| {victim} | {key} | {clean} | waiting | waiting | waiting | {worst} | waiting | waiting "
+                    "| waiting |"
                 )
                 continue
             left = use.get("left_under_attack")
@@ -263,8 +265,48 @@ def _message_markdown(env_id: str, rows_by_radius: dict[str, dict[str, Any]], ac
                 worst,
                 "waiting" if left is None else _format(left),
                 "waiting" if left is None else _mark(use["kept_under_attack"], "n/a (one seed)"),
+                " ".join(f"{value:.1f}" for value in use["value"].get("per_seed", [])),
             ]
             lines.append("| " + " | ".join(cells) + " |")
+    return [*lines, "", *_message_radii_markdown(rows_by_radius)]
+
+
+def _message_radii_markdown(rows_by_radius: dict[str, dict[str, Any]]) -> list[str]:
+    """Per victim, the radii at which it uses the message and those at which it keeps some of its value under
+    the worst unseen attack: where along the radius each method loses the message."""
+    keys = sorted(rows_by_radius, key=float)
+    victims = list(dict.fromkeys(victim for key in keys for victim in rows_by_radius[key]))
+    lines = [
+        "Per victim, along the radius: 'uses' = the message value's interval lies above zero, 'keeps' = so does "
+        "what the worst unseen attack leaves of it; '-': not run at that radius.",
+        "",
+        "| victim | " + " | ".join(f"d = {key}" for key in keys) + " | uses it at | keeps it at |",
+        "|---" * (len(keys) + 3) + "|",
+    ]
+    for victim in victims:
+        marks, uses, keeps = [], [], []
+        for key in keys:
+            row = rows_by_radius[key].get(victim)
+            use = None if row is None or row.get("not_run") else row.get("message_use")
+            if use is None:
+                marks.append("-")
+            elif use.get("waiting"):
+                marks.append("waiting")
+            else:
+                kept, used = use.get("kept_under_attack"), use["uses"]
+                uses += [key] if used else []
+                keeps += [key] if kept else []
+                use_text = "n/a (one seed)" if used is None else "uses" if used else "does not use"
+                if use.get("left_under_attack") is None:
+                    keep_text = "waiting"
+                else:
+                    keep_text = "keeps" if kept else "loses it under attack" if used else ""
+                marks.append(", ".join(text for text in (use_text, keep_text) if text))
+        if all(mark == "-" for mark in marks):
+            continue
+        lines.append(
+            f"| {victim} | " + " | ".join(marks) + f" | {', '.join(uses) or 'none'} | {', '.join(keeps) or 'none'} |"
+        )
     return [*lines, ""]
 
 
