@@ -22,6 +22,7 @@ from sb3_rmarl.zoo.robustness_plan import (
     mode_attacks,
     plan_matrix,
     run_victims,
+    shared_trainings,
     victim_attacks,
 )
 from sb3_rmarl.zoo.robustness_report import (
@@ -448,6 +449,27 @@ def test_a_victim_never_run_at_a_radius_is_not_run_there_not_waiting(tmp_path):
     # the frontier still draws the measured radius
     by_radius = {key: by_mode["deterministic"] for key, by_mode in results.items()}
     assert plot_frontier(by_radius, tmp_path / "f.png").is_file()
+
+
+def test_a_shared_clean_test_alone_does_not_make_a_victim_run(tmp_path):
+    half = f"{RECOMMENDED}_half_radius"
+    settings = _synthetic_grid(tmp_path)
+    trainings = shared_trainings([*VICTIMS, half], settings, [SPREAD])
+    assert trainings == {half: (RECOMMENDED, 0.5)}
+    # the half-radius victim at d = 1 attacks the recommended training at 0.5, whose clean tests exist
+    rows = collect_matrix(tmp_path, [SPREAD], [*VICTIMS, half], [0, 1], "deterministic", 1.0, None, trainings)
+    assert rows[SPREAD][half]["cells"].keys() == {"clean"} and rows[SPREAD][half]["not_run"] is True
+    # so does MADDPG's clean test at every radius: at d = 0.5 with no attack finished it is not run either
+    for job in plan_matrix([SPREAD], ["maddpg"], [0, 1], radii=[0.5]):
+        if job.kind == "test" and job.attack != "clean" and job.radius == 0.5:
+            job.result_path(tmp_path).unlink(missing_ok=True)
+    at_half = collect_matrix(tmp_path, [SPREAD], ["maddpg"], [0, 1], "deterministic", 0.5)[SPREAD]["maddpg"]
+    assert "clean" in at_half["cells"] and at_half["not_run"] is True
+    # one attack test of its own at the radius and it is on its way: waiting, not "not run"
+    job = MatrixJob("test", SPREAD, half, 0, "noise", radius=1.0)
+    grid.write_json(job.result_path(tmp_path), {"job": {}, "mean": -60.0, "team_means": {}})
+    rows = collect_matrix(tmp_path, [SPREAD], [*VICTIMS, half], [0, 1], "deterministic", 1.0, None, trainings)
+    assert "not_run" not in rows[SPREAD][half] and rows[SPREAD][half]["waiting"]["noise"] == 1
 
 
 def _results_pages():

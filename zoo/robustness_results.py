@@ -50,8 +50,9 @@ def collect_matrix(
 
     A cell is a result once every seed has finished it; the others are listed in the row's ``waiting``
     (attack -> seeds finished), and what needs them (a worst case, a verdict) is left out. A victim none of
-    whose tests has finished at ``radius`` (never planned there, or not started yet) is marked ``not_run``: a
-    report may name victims that no grid planned at every radius, and those must not read as results on their way.
+    whose tests has finished at ``radius`` (never planned there, or not started yet; a clean test it shares with
+    a training at another radius or of another victim does not count) is marked ``not_run``: a report may name
+    victims that no grid planned at every radius, and those must not read as results on their way.
 
     :param aliases: victim -> the victim whose runs it uses (:func:`run_victims`); default: its own.
     :param trainings: victim -> the training it shares (:func:`shared_trainings`).
@@ -66,6 +67,7 @@ def collect_matrix(
             attacks = victim_attacks(run_victim, actions)
             cells: dict[str, Any] = {}
             waiting: dict[str, int] = {}
+            ran_here = False  # a test of this victim at this radius, not a clean test another radius shares
             for attack in attacks:
                 tests = []
                 for seed in seeds:
@@ -74,6 +76,7 @@ def collect_matrix(
                     result = grid.read_result(test, output)
                     if result is not None:
                         tests.append(result)
+                        ran_here = ran_here or (test.victim == run_victim and test.radius == radius)
                 if len(tests) < len(seeds):
                     waiting[attack] = len(tests)
                     continue
@@ -88,7 +91,7 @@ def collect_matrix(
             row: dict[str, Any] = {"cells": cells}
             if waiting:
                 row["waiting"] = waiting
-                if not cells and not any(waiting.values()):
+                if not ran_here:
                     row["not_run"] = True
             _worst_cases(row, attacks)
             probe = victim_test(env_id, run_victim, 0, "message-zeroed", actions, radius, trainings)
