@@ -5,11 +5,13 @@ import importlib.util
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from sb3_rmarl.zoo import grid
 from sb3_rmarl.zoo.cli import main
 from sb3_rmarl.zoo.config import load_hyperparams
+from sb3_rmarl.zoo.paper_report import ci95_over_seeds
 from sb3_rmarl.zoo.robustness_matrix import (
     check_untagged_radius,
 )
@@ -330,10 +332,11 @@ def test_the_frontier_overview_over_grids_from_synthetic_matrices(tmp_path):
     # radii ascending; the gain criterion only at d <= 0.5 (see the per-grid report's verdicts)
     assert lines[0] == (
         f"| {SPREAD} | 0.5 | -51.1 +- 1.3 | -70.1 +- 1.3 (learned attacker) | -50.1 +- 1.3 "
-        "| -90.1 +- 1.3 (learned attacker) | yes | yes | +2.0% +- 1.2% | yes |"
+        "| -90.1 +- 1.3 (learned attacker) | yes | yes | 20.0 +- 0.6 | +2.0% +- 1.2% | yes |"
     )
     assert lines[1].startswith(f"| {SPREAD} | 1 | -51.1 +- 1.3 | -150.1 +- 1.3 (search critic) |")
-    assert lines[1].endswith("| yes | n/a (d > 0.5) | +2.0% +- 1.2% | yes |")
+    # the gain's Welch interval: the seeds are 0.2 apart in both, 4.303 * sqrt(0.02 / 2 + 0.02 / 2) on 2 dof
+    assert lines[1].endswith("| yes | n/a (d > 0.5) | -20.0 +- 0.6 | +2.0% +- 1.2% | yes |")
     # at 0.5 the recommended victim's worst case is 20 above MADDPG's at 2% clean cost; at 1 the search finds
     # -150 for it, and no victim's worst case is above MADDPG's -130
     assert lines[2].startswith(f"| {SPREAD} | 0.5 | {RECOMMENDED} | -70.1 +- 1.3 (learned attacker) | +2.0% +- 1.2% |")
@@ -363,8 +366,8 @@ def test_per_radius_tables_verdicts_and_the_frontier_from_a_synthetic_matrix(tmp
     )
     assert "clean_cost_ci95" not in results["0.5"]["deterministic"][SPREAD]["maddpg"]
     assert verdicts == [
-        "| 0.5 | yes | yes | yes | yes | yes | +2.0% +- 1.2% | yes | yes |",
-        "| 1 | yes | yes | yes | yes | n/a (d > 0.5) | n/a (d > 0.5) | n/a (d > 0.5) | yes |",
+        "| 0.5 | yes | yes | yes | yes | yes | 20.0 +- 0.6 | +2.0% +- 1.2% | yes | yes |",
+        "| 1 | yes | yes | yes | yes | n/a (d > 0.5) | -20.0 +- 0.6 | n/a (d > 0.5) | n/a (d > 0.5) | yes |",
     ]
     robust = next(line for line in report.splitlines() if line.startswith(f"| {RECOMMENDED} | -72.1 +- 1.3 (PGD"))
     # the strong PGD finds -70 (lowers nothing), the search -150 (78 below the base worst)
@@ -385,7 +388,7 @@ def test_a_waiting_cell_is_never_a_result(tmp_path):
     report = matrix_markdown(results, settings)
     maddpg = next(line for line in report.splitlines() if line.startswith("| maddpg |") and "waiting (1/2" in line)
     assert maddpg.endswith("| waiting | +0.0% |")  # its worst unseen reward: waiting, the clean cost is measured
-    assert "| 0.5 | waiting | yes | yes | waiting | waiting | +2.0% +- 1.2% | waiting | waiting |" in report
+    assert "| 0.5 | waiting | yes | yes | waiting | waiting | waiting | +2.0% +- 1.2% | waiting | waiting |" in report
     # the frontier leaves the point out and names it
     by_radius = {key: by_mode["deterministic"] for key, by_mode in results.items()}
     assert plot_frontier(by_radius, tmp_path / "f.png").is_file()
@@ -451,6 +454,27 @@ def test_a_victim_never_run_at_a_radius_is_not_run_there_not_waiting(tmp_path):
     assert plot_frontier(by_radius, tmp_path / "f.png").is_file()
 
 
+def test_the_gain_over_maddpg_has_its_welch_interval_beside_the_stricter_bar():
+    def cell(per_seed):
+        return {"per_seed": per_seed, "mean": float(np.mean(per_seed)), "ci95": ci95_over_seeds(per_seed)}
+
+    def row(clean, worst):
+        return {"cells": {"clean": cell(clean)}, "worst_unseen": cell(worst), "clean_cost": 0.0}
+
+    maddpg = row([-52.1, -47.1, -47.3], [-88.0, -88.2, -86.2])
+    rows = {"maddpg": maddpg, "m3ddpg": maddpg, "rmarl": maddpg}
+    rows[RECOMMENDED] = row([-50.3, -49.9, -48.3], [-84.1, -82.8, -81.9])
+    verdict = frontier_verdict(rows, 0.25)
+    # the two 95% intervals overlap (-85.7 .. -80.2 against -90.2 .. -84.7): (b) is not met ...
+    assert verdict["beats_maddpg_worst_unseen"] is False and verdict["meets"] is False
+    # ... while Welch's interval of the difference lies clear of zero: 4.53 +- 3.182 * 0.901 (Welch-Satterthwaite's
+    # 3.9999 degrees of freedom rounded down to 3)
+    gain = verdict["worst_gain"]
+    assert gain["mean"] == pytest.approx(4.533, abs=1e-3) and gain["ci95"] == pytest.approx(2.868, abs=1e-3)
+    one_seed = {**rows, RECOMMENDED: {**rows[RECOMMENDED], "worst_unseen": {"mean": -83.0}}}
+    assert frontier_verdict(one_seed, 0.25)["worst_gain"] == {"mean": pytest.approx(4.467, abs=1e-3), "ci95": None}
+
+
 def test_a_shared_clean_test_alone_does_not_make_a_victim_run(tmp_path):
     half = f"{RECOMMENDED}_half_radius"
     settings = _synthetic_grid(tmp_path)
@@ -496,7 +520,7 @@ def test_the_results_page_of_a_swept_grid_is_its_report(tmp_path):
     title, _, body = matrix_markdown(results, settings).partition("\n")
     assert page.startswith(f"{title}: sweep\n") and page.rstrip("\n").endswith(body.rstrip("\n"))
     assert "[frontier.png](../../results/robustness/sweep/frontier.png)" in page
-    assert "| 0.5 | yes | yes | yes | yes | yes | +2.0% +- 1.2% | yes | yes |" in page
+    assert "| 0.5 | yes | yes | yes | yes | yes | 20.0 +- 0.6 | +2.0% +- 1.2% | yes | yes |" in page
 
 
 def test_the_frontier_overview_page_covers_every_frontier_grid(tmp_path):

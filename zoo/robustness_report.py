@@ -55,8 +55,10 @@ def frontier_overview_markdown(grids: dict[str, dict[str, dict[str, Any]]]) -> s
         f"within {MAX_CLEAN_COST:.0%} of MADDPG's clean reward (means), the one with the best worst unseen reward; "
         "the victim with the best worst unseen reward of all and its clean cost; a robust victim is advised only "
         "where its worst case is clearly above MADDPG's (the 95% intervals over seeds do not overlap); a pick "
-        "made before every victim has finished says which still wait (one of them may beat it). Rewards: "
-        "team sum, mpe2 scale, mean over seeds +- 95% CI.",
+        "made before every victim has finished says which still wait (one of them may beat it). Beside (b): the "
+        "worst unseen reward minus MADDPG's +- the 95% half width of Welch's interval of that difference, a less "
+        "strict test than non-overlap, shown and not judged. Rewards: team sum, mpe2 scale, mean over seeds +- 95% "
+        "CI.",
         "",
     ]
     for actions in modes:
@@ -66,8 +68,9 @@ def frontier_overview_markdown(grids: dict[str, dict[str, dict[str, Any]]]) -> s
             f"## The bar per scenario and radius ({RECOMMENDED}{mode_text})",
             "",
             f"| scenario | d | {RECOMMENDED} clean | {RECOMMENDED} worst unseen | maddpg clean | maddpg worst unseen "
-            "| (a) not dominated | (b) worst unseen clearly above MADDPG's | clean cost | meets the bar |",
-            "|---" * 10 + "|",
+            "| (a) not dominated | (b) worst unseen clearly above MADDPG's | worst unseen minus MADDPG's (Welch) "
+            "| clean cost | meets the bar |",
+            "|---" * 11 + "|",
         ]
         for _, env_id, radius, rows in chosen:
             verdict = frontier_verdict(rows, radius)
@@ -79,6 +82,7 @@ def frontier_overview_markdown(grids: dict[str, dict[str, dict[str, Any]]]) -> s
                 _mark(verdict["beats_maddpg_worst_unseen"])
                 if verdict["gain_applies"]
                 else f"n/a (d > {GAIN_MAX_RADIUS:g})",
+                _format(verdict["worst_gain"], missing="waiting"),
                 "waiting" if cost is None else clean_cost_text(cost, own.get("clean_cost_ci95")),
             ]
             cells = [
@@ -317,24 +321,28 @@ def _verdict_markdown(env_id: str, by_radius: dict[str, dict[str, Any]], mode_te
         "",
         f"(a) {RECOMMENDED} is not dominated: none of {', '.join(DOMINANCE_REFERENCES)} has both a clearly better "
         f"clean and a clearly better worst unseen reward; (b) at d <= {GAIN_MAX_RADIUS:g} only: its worst unseen "
-        f"reward is clearly better than MADDPG's, with a clean cost of at most {MAX_CLEAN_COST:.0%} (means).",
+        f"reward is clearly better than MADDPG's, with a clean cost of at most {MAX_CLEAN_COST:.0%} (means). Beside "
+        "(b), its worst unseen reward minus MADDPG's with the 95% half width of Welch's interval of the difference: "
+        "an interval clear of zero where the intervals of the two rewards still overlap is a gain that the bar's "
+        "stricter test does not count.",
         "",
-        f"| d | {references} | (a) not dominated | (b) worst unseen clearly above MADDPG's | clean cost "
-        "| (b) met | meets the bar |",
-        "|---" * (len(DOMINANCE_REFERENCES) + 6) + "|",
+        f"| d | {references} | (a) not dominated | (b) worst unseen clearly above MADDPG's "
+        "| worst unseen minus MADDPG's (Welch) | clean cost | (b) met | meets the bar |",
+        "|---" * (len(DOMINANCE_REFERENCES) + 7) + "|",
     ]
     for key, verdict in by_radius.items():
         marks = [
             "not in the grid" if name in verdict["absent"] else _mark(verdict["not_dominated_by"][name])
             for name in DOMINANCE_REFERENCES
         ]
+        worst_gain = _format(verdict["worst_gain"], missing="waiting")
         if verdict["gain_applies"]:
             cost = verdict["clean_cost"]
             cost_text = "waiting" if cost is None else clean_cost_text(cost, verdict.get("clean_cost_ci95"))
-            gain = [_mark(verdict["beats_maddpg_worst_unseen"]), cost_text]
-            gain.append(_mark(verdict["gain"]))
+            gain = [_mark(verdict["beats_maddpg_worst_unseen"]), worst_gain, cost_text, _mark(verdict["gain"])]
         else:
-            gain = [f"n/a (d > {GAIN_MAX_RADIUS:g})"] * 3
+            beyond = f"n/a (d > {GAIN_MAX_RADIUS:g})"
+            gain = [beyond, worst_gain, beyond, beyond]
         # a verdict short of a reference victim stays open for good, not until a job runs
         open_text = f"open ({', '.join(verdict['absent'])} not in the grid)" if verdict["absent"] else "waiting"
         row = [key, *marks, _mark(verdict["not_dominated"], open_text), *gain, _mark(verdict["meets"], open_text)]

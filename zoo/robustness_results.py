@@ -317,6 +317,7 @@ def frontier_verdict(rows: dict[str, Any], radius: float, victim: str = RECOMMEN
         "not_dominated_by": not_dominated_by,
         "not_dominated": not_dominated,
         "gain_applies": radius <= GAIN_MAX_RADIUS,
+        "worst_gain": _worst_gain(own, frontier_point(rows.get("maddpg"))),
     }
     gain: bool | None = True
     if radius <= GAIN_MAX_RADIUS:
@@ -334,6 +335,19 @@ def frontier_verdict(rows: dict[str, Any], radius: float, victim: str = RECOMMEN
         )
     verdict["meets"] = _all_of([not_dominated, gain])
     return verdict
+
+
+def _worst_gain(own: tuple[dict, dict] | None, maddpg: tuple[dict, dict] | None) -> dict[str, Any] | None:
+    """The worst unseen reward minus MADDPG's (means over seeds) with the 95% half width of Welch's interval
+    of that difference (``ci95``; ``None`` with one seed): a test that sees a gain the bar's non-overlap test,
+    the more conservative one, may leave undecided. ``None`` while either point is waiting."""
+    if own is None or maddpg is None:
+        return None
+    mine, theirs = own[1], maddpg[1]
+    ci95 = None
+    if "per_seed" in mine and "per_seed" in theirs:
+        ci95 = ci95_of_difference(mine["per_seed"], theirs["per_seed"])
+    return {"mean": mine["mean"] - theirs["mean"], "ci95": ci95}
 
 
 def _all_of(values: list[bool | None]) -> bool | None:
