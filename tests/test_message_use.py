@@ -66,7 +66,7 @@ def test_the_ablation_sets_its_entries_and_nothing_else():
     assert np.all(first[:, 1, 8:11] == 0.0) and np.array_equal(first[:, 0], wrapped.true_observations[:, 0])
     with pytest.raises(ValueError, match=r"ablation entries of 'listener_0' must be indices in \[0, 11\), got \[11\]"):
         ObservationAblation(layout, {"listener_0": [11]})
-    with pytest.raises(ValueError, match=r"attacked agents \['nobody'\] not in the team"):
+    with pytest.raises(ValueError, match=r"ablation entries name agent 'nobody', not in the team"):
         ObservationAblation(layout, {"nobody": [0]})
     with pytest.raises(ValueError, match="ablation entries must map agent names to observation indices"):
         ObservationAblation(layout, {})

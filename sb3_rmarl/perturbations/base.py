@@ -26,15 +26,51 @@ from sb3_rmarl.common.layout import AgentLayout
 from sb3_rmarl.common.validation import check_number
 
 
+def checked_entries(layout: AgentLayout, entries: Any, what: str) -> dict[str, list[int]]:
+    """``entries`` (agent -> observation indices) checked against ``layout``: known agents, each with a
+    non-empty list of indices inside its observation.
+
+    :raises ValueError: naming ``what`` and the culprit.
+    """
+    if not isinstance(entries, dict) or not entries:
+        raise ValueError(f"{what} entries must map agent names to observation indices, got {entries!r}")
+    checked = {}
+    for agent, indices in entries.items():
+        if agent not in layout.names:
+            raise ValueError(f"{what} entries name agent {agent!r}, not in the team {list(layout.names)}")
+        dim = layout.obs_dims[list(layout.names).index(agent)]
+        valid = isinstance(indices, list | tuple) and len(indices) > 0
+        if not (valid and all(isinstance(i, int) and not isinstance(i, bool) and 0 <= i < dim for i in indices)):
+            raise ValueError(f"{what} entries of {agent!r} must be indices in [0, {dim}), got {indices!r}")
+        checked[str(agent)] = [int(i) for i in indices]
+    return checked
+
+
+def entries_mask(layout: AgentLayout, entries: dict[str, list[int]]) -> th.Tensor:
+    """``[n_agents, max_obs_dim]``: 1 at the checked ``entries``, 0 elsewhere."""
+    mask = th.zeros(layout.n_agents, layout.max_obs_dim)
+    for agent, indices in entries.items():
+        mask[list(layout.names).index(agent), indices] = 1.0
+    return mask
+
+
 class Perturbation:
     """Base class: ``perturbation(obs, generator) -> perturbed obs`` inside the l_inf ball of ``radius``.
 
     :param radius: the ball radius ``d`` in raw observation units.
     :param layout: the team layout; padded observation entries are never perturbed.
     :param agents: names of the attacked agents (default: all); the others observe the truth.
+    :param entries: agent -> the indices of its observation entries the perturbation may change (default:
+        every entry), e.g. an env registration's ``fields_named("message")``: an attack on one field alone.
     """
 
-    def __init__(self, layout: AgentLayout, radius: float = 1.0, agents: list[str] | None = None):
+    def __init__(
+        self,
+        layout: AgentLayout,
+        radius: float = 1.0,
+        agents: list[str] | None = None,
+        entries: dict[str, list[int]] | None = None,
+    ):
         self.radius = check_number("perturbation radius", radius, minimum=0)
         self.layout = layout
         self.agents = None if agents is None else [str(name) for name in agents]
@@ -45,12 +81,17 @@ class Perturbation:
                 raise ValueError(f"attacked agents {unknown or self.agents} not in the team {list(layout.names)}")
             attacked = th.tensor([name in self.agents for name in layout.names], dtype=th.float32)
             obs_mask = obs_mask * attacked[:, None]
+        self.entries = None if entries is None else checked_entries(layout, entries, "perturbation")
+        if self.entries is not None:
+            obs_mask = obs_mask * entries_mask(layout, self.entries)
         self.obs_mask = obs_mask  # [n_agents, max_obs_dim]: 1 where this perturbation may act
 
     def _base_config(self) -> dict[str, Any]:
         config: dict[str, Any] = {"radius": self.radius}
         if self.agents is not None:
             config["agents"] = list(self.agents)
+        if self.entries is not None:
+            config["entries"] = {agent: list(indices) for agent, indices in self.entries.items()}
         return config
 
     def delta(self, obs: th.Tensor, generator: th.Generator | None = None) -> th.Tensor:
@@ -73,6 +114,7 @@ class TruncatedNormal(Perturbation):
     :param high: upper truncation bound before the factor ``radius`` (paper: 1).
     :param radius: the ball radius ``d``.
     :param agents: attacked agents (default: all).
+    :param entries: the observation entries it may change (default: all; see :class:`Perturbation`).
     """
 
     def __init__(
@@ -83,8 +125,9 @@ class TruncatedNormal(Perturbation):
         high: float = 1.0,
         radius: float = 1.0,
         agents: list[str] | None = None,
+        entries: dict[str, list[int]] | None = None,
     ):
-        super().__init__(layout, radius, agents)
+        super().__init__(layout, radius, agents, entries)
         check_number("TruncatedNormal std", std, positive=True)
         if not low < high:
             raise ValueError(f"TruncatedNormal needs low < high, got low={low!r}, high={high!r}")
@@ -120,25 +163,12 @@ class ObservationAblation(Perturbation):
     """
 
     def __init__(self, layout: AgentLayout, entries: dict[str, list[int]], value: float = 0.0):
-        if not isinstance(entries, dict) or not entries:
-            raise ValueError(f"ablation entries must map agent names to observation indices, got {entries!r}")
-        super().__init__(layout, float("inf"), sorted(entries))
-        mask = th.zeros(layout.n_agents, layout.max_obs_dim)
-        for agent, indices in entries.items():
-            row = list(layout.names).index(agent)
-            valid = isinstance(indices, list | tuple) and len(indices) > 0
-            valid = valid and all(isinstance(i, int) and 0 <= i < layout.obs_dims[row] for i in indices)
-            if not valid:
-                raise ValueError(
-                    f"ablation entries of {agent!r} must be indices in [0, {layout.obs_dims[row]}), got {indices!r}"
-                )
-            mask[row, list(indices)] = 1.0
-        self.entries = {agent: [int(i) for i in indices] for agent, indices in entries.items()}
+        checked = checked_entries(layout, entries, "ablation")
+        super().__init__(layout, float("inf"), sorted(checked), checked)
         self.value = check_number("ablation value", value)
-        self.ablated = mask
 
     def __call__(self, obs: th.Tensor, generator: th.Generator | None = None) -> th.Tensor:
-        mask = self.ablated.to(obs.device, obs.dtype)
+        mask = self.obs_mask.to(obs.device, obs.dtype)  # its entries: the base class's mask
         return obs * (1.0 - mask) + self.value * mask
 
     def to_config(self) -> dict[str, Any]:

@@ -45,6 +45,7 @@ class VictimAttack(Perturbation):
     :param radius: the ball radius ``d``.
     :param objective: ``"action"`` or ``"critic"`` (see the module docstring).
     :param agents: attacked agents (default: all).
+    :param entries: the observation entries it may change (default: all; see :class:`Perturbation`).
     """
 
     name = "victim_attack"
@@ -56,8 +57,9 @@ class VictimAttack(Perturbation):
         radius: float = 1.0,
         objective: str = "action",
         agents: list[str] | None = None,
+        entries: dict[str, list[int]] | None = None,
     ):
-        super().__init__(layout, radius, agents)
+        super().__init__(layout, radius, agents, entries)
         if objective not in OBJECTIVES:
             raise ValueError(f"Unknown attack objective {objective!r}; valid objectives: {list(OBJECTIVES)}")
         self.objective = objective
@@ -132,6 +134,7 @@ class GradientAttack(VictimAttack):
     :param random_start: start from a uniform point of the ball (needed by the action objective:
         its gradient is exactly zero at the clean observation).
     :param agents: attacked agents (default: all).
+    :param entries: the observation entries it may change (default: all; see :class:`Perturbation`).
     :param restarts: independent random starts; above 1 each sample keeps the best iterate of all of them
         (see the module docstring; needs ``random_start``).
     """
@@ -149,8 +152,9 @@ class GradientAttack(VictimAttack):
         random_start: bool = True,
         agents: list[str] | None = None,
         restarts: int = 1,
+        entries: dict[str, list[int]] | None = None,
     ):
-        super().__init__(layout, victim, radius, objective, agents)
+        super().__init__(layout, victim, radius, objective, agents, entries)
         check_integer("attack steps", steps, 1)
         if step_size is not None:
             check_number("attack step_size", step_size, positive=True)
@@ -270,8 +274,19 @@ class FGSM(GradientAttack):
         radius: float = 1.0,
         objective: str = "action",
         agents: list[str] | None = None,
+        entries: dict[str, list[int]] | None = None,
     ):
-        super().__init__(layout, victim, radius, objective, steps=1, step_size=1.0, random_start=False, agents=agents)
+        super().__init__(
+            layout,
+            victim,
+            radius,
+            objective,
+            steps=1,
+            step_size=1.0,
+            random_start=False,
+            agents=agents,
+            entries=entries,
+        )
 
     def delta(self, obs: th.Tensor, generator: th.Generator | None = None) -> th.Tensor:
         if self.objective == "critic":

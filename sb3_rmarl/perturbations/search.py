@@ -39,6 +39,7 @@ class RandomSearchAttack(VictimAttack):
     :param candidates: points evaluated per round, per sample (at least 2).
     :param rounds: rounds of the search (the first samples the ball, the others mutate the best point).
     :param agents: attacked agents (default: all).
+    :param entries: the observation entries it may change (default: all; see :class:`Perturbation`).
     """
 
     name = "random_search"
@@ -52,8 +53,9 @@ class RandomSearchAttack(VictimAttack):
         candidates: int = 16,
         rounds: int = 8,
         agents: list[str] | None = None,
+        entries: dict[str, list[int]] | None = None,
     ):
-        super().__init__(layout, victim, radius, objective, agents)
+        super().__init__(layout, victim, radius, objective, agents, entries)
         self.candidates = check_integer("random search candidates", candidates, 2)
         self.rounds = check_integer("random search rounds", rounds, 1)
 
