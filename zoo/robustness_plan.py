@@ -62,11 +62,17 @@ ATTACK_LABELS = {
     "chi-own": "own chi*",
     "chi-transfer": "other seed's chi*",
     "message-zeroed": "message zeroed",
+    "message-search": "search critic, message only",
 }
 # probes, not attacks (no ball, in no worst case): what a victim reads from a named field of its observation, on
 # the envs whose registration names it (speaker_listener's message); like the clean test, one per training
 PROBES = ("message-zeroed",)
 PROBE_FIELDS = {"message-zeroed": "message"}
+# attacks on one named field alone, inside the same ball (at every radius, in no worst case: they are weaker
+# than the attack on the whole ball by construction): the gradient-free search, which a decoded code cannot
+# mask, on the message only says whether the attack can take the message's value or only the rest of the
+# observation can
+FIELD_ATTACKS = {"message-search": ("search-critic", "message")}
 # the attacks that follow the victim's gradients; every other attack uses only its outputs (or none of it)
 GRADIENT_ATTACKS = ("pgd-critic", "pgd-critic-strong", "pgd-action")
 # an attacker fitted to the sampled victim is an attack of the sampled tests only
@@ -112,6 +118,18 @@ def env_probes(env_id: str) -> tuple[str, ...]:
     """The probes of ``env_id``: those whose field its registration names."""
     registration = get_registration(env_id)
     return tuple(probe for probe in PROBES if registration.fields_named(PROBE_FIELDS[probe]))
+
+
+def env_field_attacks(env_id: str) -> tuple[str, ...]:
+    """The field attacks of ``env_id``: those whose field its registration names."""
+    registration = get_registration(env_id)
+    return tuple(name for name, (_, field) in FIELD_ATTACKS.items() if registration.fields_named(field))
+
+
+def field_attack_config(env_id: str, name: str, radius: float) -> dict[str, Any]:
+    """The perturbation config of a field attack: its attack at ``radius``, on its field's entries only."""
+    spec, field = FIELD_ATTACKS[name]
+    return {**attack_config(spec, radius), "entries": get_registration(env_id).fields_named(field)}
 
 
 def probe_config(env_id: str, probe: str) -> dict[str, Any]:
@@ -324,6 +342,8 @@ class MatrixJob:
             config = {"name": "learned_adversary", "path": str(self.run_dir(settings.output) / "chi.zip")}
         elif name in PROBES:
             config = probe_config(self.env_id, name)
+        elif name in FIELD_ATTACKS:
+            config = field_attack_config(self.env_id, name, self.radius)
         elif name == "chi-transfer":
             source = MatrixJob("test", self.env_id, REFERENCE_RMARL, self.transfer_from, radius=self.radius)
             config = {"name": "learned_adversary", "path": str(source.run_dir(settings.output) / "chi.zip")}
@@ -477,8 +497,8 @@ def plan_matrix(
     """Trainings first (the reference RMARL too: its chi* is the transfer attack; a victim trained per radius
     once per radius; one that shares another's training (``trainings``, :func:`shared_trainings`) has none of
     its own), then attackers (every victim, seed and radius; fitted to the sampled victim too where the grid
-    tests sampled actions), then tests (every attack at every radius, in each of ``test_actions``, and the
-    env's probes)."""
+    tests sampled actions), then tests (every attack at every radius, in each of ``test_actions``, the env's
+    probes and its field attacks)."""
     if len(seeds) < 2:
         raise ValueError("robustness needs at least 2 --seeds: the transfer attack uses another seed's chi*")
     unknown = [actions for actions in test_actions if actions not in TEST_ACTIONS]
@@ -508,7 +528,7 @@ def plan_matrix(
             for victim in victims:
                 for radius in radii:
                     for seed in seeds:
-                        for attack in (*victim_attacks(victim, actions), *env_probes(env)):
+                        for attack in (*victim_attacks(victim, actions), *env_probes(env), *env_field_attacks(env)):
                             name = transfer_attack(seeds, seed) if attack == "chi-transfer" else attack
                             tests.append(victim_test(env, victim, seed, name, actions, radius, trainings))
     return list(dict.fromkeys(trains + attackers + tests))  # a radius-free victim's one clean test, once

@@ -238,12 +238,15 @@ def _message_markdown(env_id: str, rows_by_radius: dict[str, dict[str, Any]], ac
         "clean, per victim and radius (a radius-free victim's training is one: the same numbers at every radius). "
         "Message value = clean minus zeroed, paired over seeds [95% CI]; 'uses it': that interval lies above zero. "
         "Left under attack = worst unseen minus zeroed: above zero, the worst attack inside the ball leaves some of "
-        "the message's value ('keeps it'); at or below, the attack is as bad as having no message. The value per "
-        "seed shows the seeds that learned to use it (outcomes that split over seeds widen the interval).",
+        "the message's value ('keeps it'); at or below, the attack is as bad as having no message. That worst "
+        "attack moves every entry; the search on the message alone (the gradient-free critic search inside the "
+        "same ball, every other entry true) tells which part it takes: left under it = its reward minus zeroed, "
+        "'holds it': above zero ('not run' in grids made before it). The value per seed shows the seeds that "
+        "learned to use the message (outcomes that split over seeds widen the interval).",
         "",
         "| victim | d | clean | message zeroed | message value | uses it | worst unseen | left under attack "
-        "| keeps it | message value per seed |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| keeps it | message alone attacked | left under it | holds it | message value per seed |",
+        "|---" * 13 + "|",
     ]
     for key, rows in rows_by_radius.items():
         for victim, row in rows.items():
@@ -254,11 +257,11 @@ def _message_markdown(env_id: str, rows_by_radius: dict[str, dict[str, Any]], ac
             worst = _worst_text(row.get("worst_unseen"))
             if use.get("waiting"):
                 lines.append(
-                    f"| {victim} | {key} | {clean} | waiting | waiting | waiting | {worst} | waiting | waiting "
-                    "| waiting |"
+                    f"| {victim} | {key} | {clean} | waiting | waiting | waiting | {worst} |" + " waiting |" * 6
                 )
                 continue
             left = use.get("left_under_attack")
+            message_left = use.get("left_under_message_attack")
             cells = [
                 victim,
                 key,
@@ -269,6 +272,9 @@ def _message_markdown(env_id: str, rows_by_radius: dict[str, dict[str, Any]], ac
                 worst,
                 "waiting" if left is None else _format(left),
                 "waiting" if left is None else _mark(use["kept_under_attack"], "n/a (one seed)"),
+                _format(use.get("message_attacked"), missing="not run"),
+                _format(message_left, missing="not run"),
+                "not run" if message_left is None else _mark(use["kept_under_message_attack"], "n/a (one seed)"),
                 " ".join(f"{value:.1f}" for value in use["value"].get("per_seed", [])),
             ]
             lines.append("| " + " | ".join(cells) + " |")
@@ -276,41 +282,52 @@ def _message_markdown(env_id: str, rows_by_radius: dict[str, dict[str, Any]], ac
 
 
 def _message_radii_markdown(rows_by_radius: dict[str, dict[str, Any]]) -> list[str]:
-    """Per victim, the radii at which it uses the message and those at which it keeps some of its value under
-    the worst unseen attack: where along the radius each method loses the message."""
+    """Per victim, the radii at which it uses the message, those at which it keeps some of its value under the
+    worst unseen attack and those at which it holds it against the attack on the message alone: where along
+    the radius each method loses the message, and to which part of the attack."""
     keys = sorted(rows_by_radius, key=float)
     victims = list(dict.fromkeys(victim for key in keys for victim in rows_by_radius[key]))
     lines = [
         "Per victim, along the radius: 'uses' = the message value's interval lies above zero, 'keeps' = so does "
-        "what the worst unseen attack leaves of it; '-': not run at that radius.",
+        "what the worst unseen attack leaves of it, 'holds' = so does what the search on the message alone "
+        "leaves; '-': not run at that radius.",
         "",
-        "| victim | " + " | ".join(f"d = {key}" for key in keys) + " | uses it at | keeps it at |",
-        "|---" * (len(keys) + 3) + "|",
+        "| victim | "
+        + " | ".join(f"d = {key}" for key in keys)
+        + " | uses it at | keeps it at | holds it against the message attack at |",
+        "|---" * (len(keys) + 4) + "|",
     ]
     for victim in victims:
-        marks, uses, keeps = [], [], []
+        marks: list[str] = []
+        radii: dict[str, list[str]] = {"uses": [], "kept_under_attack": [], "kept_under_message_attack": []}
         for key in keys:
             row = rows_by_radius[key].get(victim)
             use = None if row is None or row.get("not_run") else row.get("message_use")
             if use is None:
                 marks.append("-")
-            elif use.get("waiting"):
+                continue
+            if use.get("waiting"):
                 marks.append("waiting")
-            else:
-                kept, used = use.get("kept_under_attack"), use["uses"]
-                uses += [key] if used else []
-                keeps += [key] if kept else []
-                use_text = "n/a (one seed)" if used is None else "uses" if used else "does not use"
-                if use.get("left_under_attack") is None:
-                    keep_text = "waiting"
-                else:
-                    keep_text = "keeps" if kept else "loses it under attack" if used else ""
-                marks.append(", ".join(text for text in (use_text, keep_text) if text))
+                continue
+            for criterion, found in radii.items():
+                found += [key] if use.get(criterion) else []
+            used = use["uses"]
+            texts = ["n/a (one seed)" if used is None else "uses" if used else "does not use"]
+            for left, kept, yes, no in (
+                ("left_under_attack", "kept_under_attack", "keeps", "loses it under attack"),
+                ("left_under_message_attack", "kept_under_message_attack", "holds", "loses it to the message attack"),
+            ):
+                if use.get(left) is None:
+                    texts.append("waiting" if left == "left_under_attack" else "")
+                elif use[kept]:
+                    texts.append(yes)
+                elif used:
+                    texts.append(no)
+            marks.append(", ".join(text for text in texts if text))
         if all(mark == "-" for mark in marks):
             continue
-        lines.append(
-            f"| {victim} | " + " | ".join(marks) + f" | {', '.join(uses) or 'none'} | {', '.join(keeps) or 'none'} |"
-        )
+        found = [", ".join(radius_keys) or "none" for radius_keys in radii.values()]
+        lines.append(f"| {victim} | " + " | ".join([*marks, *found]) + " |")
     return [*lines, ""]
 
 

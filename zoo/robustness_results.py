@@ -26,6 +26,7 @@ from sb3_rmarl.zoo.robustness_plan import (
     UNSEEN_ATTACKS,
     MatrixJob,
     MatrixSettings,
+    env_field_attacks,
     env_probes,
     radius_key,
     transfer_attack,
@@ -95,7 +96,8 @@ def collect_matrix(
                     row["not_run"] = True
             _worst_cases(row, attacks)
             probe = victim_test(env_id, run_victim, 0, "message-zeroed", actions, radius, trainings)
-            message = _message_use(output, env_id, probe, seeds, row)
+            attacked = victim_test(env_id, run_victim, 0, "message-search", actions, radius, trainings)
+            message = _message_use(output, env_id, probe, attacked, seeds, row)
             if message is not None:
                 row["message_use"] = message
             rows[victim] = row
@@ -124,12 +126,13 @@ def collect_matrix(
 
 
 def _message_use(
-    output: Path, env_id: str, probe: MatrixJob, seeds: list[int], row: dict[str, Any]
+    output: Path, env_id: str, probe: MatrixJob, attacked: MatrixJob, seeds: list[int], row: dict[str, Any]
 ) -> dict[str, Any] | None:
     """Where the env has a message: the victim's reward with the message zeroed (``probe``'s test, at each of
-    ``seeds``), the message's value (clean minus zeroed, paired over seeds) and what the worst unseen attack
-    leaves of it (worst unseen minus zeroed); ``uses`` and ``kept_under_attack``: that difference's 95% interval
-    lies above zero."""
+    ``seeds``), the message's value (clean minus zeroed, paired over seeds), what the worst unseen attack
+    leaves of it (worst unseen minus zeroed) and what the attack on the message alone leaves (``attacked``'s
+    test minus zeroed, once its tests have run: grids made before it have none); ``uses``,
+    ``kept_under_attack`` and ``kept_under_message_attack``: that difference's 95% interval lies above zero."""
     if "message-zeroed" not in env_probes(env_id):
         return None
     tests = [grid.read_result(replace(probe, seed=seed), output) for seed in seeds]
@@ -143,6 +146,15 @@ def _message_use(
     if worst is not None:
         left = _over_seeds([a - b for a, b in zip(worst["per_seed"], zeroed)])
         use.update(left_under_attack=left, kept_under_attack=_above_zero(left))
+    message_tests = [grid.read_result(replace(attacked, seed=seed), output) for seed in seeds]
+    if "message-search" in env_field_attacks(env_id) and all(test is not None for test in message_tests):
+        under = [test["mean"] for test in message_tests]
+        left = _over_seeds([a - b for a, b in zip(under, zeroed)])
+        use.update(
+            message_attacked=_over_seeds(under),
+            left_under_message_attack=left,
+            kept_under_message_attack=_above_zero(left),
+        )
     return use
 
 

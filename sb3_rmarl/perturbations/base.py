@@ -83,6 +83,9 @@ class Perturbation:
             obs_mask = obs_mask * attacked[:, None]
         self.entries = None if entries is None else checked_entries(layout, entries, "perturbation")
         if self.entries is not None:
+            spared = sorted(set(self.entries) - set(self.agents or layout.names))
+            if spared:
+                raise ValueError(f"perturbation entries name agents {spared} that it does not attack ({self.agents})")
             obs_mask = obs_mask * entries_mask(layout, self.entries)
         self.obs_mask = obs_mask  # [n_agents, max_obs_dim]: 1 where this perturbation may act
 
