@@ -313,12 +313,20 @@ def _message_radii_markdown(rows_by_radius: dict[str, dict[str, Any]]) -> list[s
                 found += [key] if use.get(criterion) else []
             used = use["uses"]
             texts = ["n/a (one seed)" if used is None else "uses" if used else "does not use"]
-            for left, kept, yes, no in (
-                ("left_under_attack", "kept_under_attack", "keeps", "loses it under attack"),
-                ("left_under_message_attack", "kept_under_message_attack", "holds", "loses it to the message attack"),
+            # (what is left, its verdict, held, lost, not measured: the worst case waits, a grid made before the
+            # message attack has none)
+            for left, kept, yes, no, missing in (
+                ("left_under_attack", "kept_under_attack", "keeps", "loses it under attack", "waiting"),
+                (
+                    "left_under_message_attack",
+                    "kept_under_message_attack",
+                    "holds",
+                    "loses it to the message attack",
+                    "",
+                ),
             ):
                 if use.get(left) is None:
-                    texts.append("waiting" if left == "left_under_attack" else "")
+                    texts.append(missing)
                 elif use[kept]:
                     texts.append(yes)
                 elif used:
