@@ -146,8 +146,10 @@ def _message_use(
     if worst is not None:
         left = _over_seeds([a - b for a, b in zip(worst["per_seed"], zeroed)])
         use.update(left_under_attack=left, kept_under_attack=_above_zero(left))
+    if "message-search" not in env_field_attacks(env_id):
+        return use
     message_tests = [grid.read_result(replace(attacked, seed=seed), output) for seed in seeds]
-    if "message-search" in env_field_attacks(env_id) and all(test is not None for test in message_tests):
+    if all(test is not None for test in message_tests):
         under = [test["mean"] for test in message_tests]
         left = _over_seeds([a - b for a, b in zip(under, zeroed)])
         use.update(
