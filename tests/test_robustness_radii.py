@@ -489,6 +489,12 @@ def test_a_shared_clean_test_alone_does_not_make_a_victim_run(tmp_path):
             job.result_path(tmp_path).unlink(missing_ok=True)
     at_half = collect_matrix(tmp_path, [SPREAD], ["maddpg"], [0, 1], "deterministic", 0.5)[SPREAD]["maddpg"]
     assert "clean" in at_half["cells"] and at_half["not_run"] is True
+    # nor at d = 1, where that one clean test carries the radius's own name
+    for job in plan_matrix([SPREAD], ["maddpg"], [0, 1], radii=[1.0]):
+        if job.kind == "test" and job.attack != "clean":
+            job.result_path(tmp_path).unlink(missing_ok=True)
+    at_one = collect_matrix(tmp_path, [SPREAD], ["maddpg"], [0, 1], "deterministic", 1.0)[SPREAD]["maddpg"]
+    assert "clean" in at_one["cells"] and at_one["not_run"] is True
     # one attack test of its own at the radius and it is on its way: waiting, not "not run"
     job = MatrixJob("test", SPREAD, half, 0, "noise", radius=1.0)
     grid.write_json(job.result_path(tmp_path), {"job": {}, "mean": -60.0, "team_means": {}})

@@ -51,8 +51,9 @@ def collect_matrix(
 
     A cell is a result once every seed has finished it; the others are listed in the row's ``waiting``
     (attack -> seeds finished), and what needs them (a worst case, a verdict) is left out. A victim none of
-    whose tests has finished at ``radius`` (never planned there, or not started yet; a clean test it shares with
-    a training at another radius or of another victim does not count) is marked ``not_run``: a report may name
+    whose attack tests has finished at ``radius`` (never planned there, or not started yet; its clean test,
+    which a radius-free victim or a shared training runs once for every radius, does not count) is marked
+    ``not_run``: a report may name
     victims that no grid planned at every radius, and those must not read as results on their way.
 
     :param aliases: victim -> the victim whose runs it uses (:func:`run_victims`); default: its own.
@@ -68,7 +69,7 @@ def collect_matrix(
             attacks = victim_attacks(run_victim, actions)
             cells: dict[str, Any] = {}
             waiting: dict[str, int] = {}
-            ran_here = False  # a test of this victim at this radius, not a clean test another radius shares
+            ran_here = False  # an attack test of this victim at this radius: its clean test may serve every radius
             for attack in attacks:
                 tests = []
                 for seed in seeds:
@@ -77,7 +78,8 @@ def collect_matrix(
                     result = grid.read_result(test, output)
                     if result is not None:
                         tests.append(result)
-                        ran_here = ran_here or (test.victim == run_victim and test.radius == radius)
+                        own = attack != "clean" and test.victim == run_victim and test.radius == radius
+                        ran_here = ran_here or own
                 if len(tests) < len(seeds):
                     waiting[attack] = len(tests)
                     continue
