@@ -53,8 +53,8 @@ def collect_matrix(
     (attack -> seeds finished), and what needs them (a worst case, a verdict) is left out. A victim none of
     whose attack tests has finished at ``radius`` (never planned there, or not started yet; its clean test,
     which a radius-free victim or a shared training runs once for every radius, does not count) is marked
-    ``not_run``: a report may name
-    victims that no grid planned at every radius, and those must not read as results on their way.
+    ``not_run``: a report may name victims that no grid planned at every radius, and those must not read as
+    results on their way.
 
     :param aliases: victim -> the victim whose runs it uses (:func:`run_victims`); default: its own.
     :param trainings: victim -> the training it shares (:func:`shared_trainings`).
